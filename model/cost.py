@@ -37,7 +37,7 @@ import casadi as ca
 
 from model.params import GRAVITY_MPS2, CostWeights, Limits, VehicleParams
 from model.path import contouring_lag, lateral_offset, reference_point
-from model.vehicle import Input, State, sideslip_rad, slip_speed, tyre_state
+from model.vehicle import Input, State, sideslip_rad, slip_speed, stable_slip_speed_floor, tyre_state
 
 SX = Any
 
@@ -94,9 +94,10 @@ def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False
     vx, r, delta, ax = x_next[State.VX], x_next[State.R], x_next[State.DELTA], x_next[State.AX]
     ref = reference_point(x_next[State.THETA], ctx.path_segments)
     e_c, e_l = contouring_lag(x_next[State.X], x_next[State.Y], ref)
-    tyres = tyre_state(x_next, veh)
+    floor = stable_slip_speed_floor(veh, ctx.dt_s)
+    tyres = tyre_state(x_next, veh, floor)
     t_s = (k + 1) * ctx.dt_s
-    yaw_cap = ca.fmin(lim.max_yaw_rate_radps, veh.mu * GRAVITY_MPS2 / slip_speed(vx))
+    yaw_cap = ca.fmin(lim.max_yaw_rate_radps, veh.mu * GRAVITY_MPS2 / slip_speed(vx, floor))
 
     def friction_violation(fx: SX, fz: SX) -> SX:
         return ca.fabs(fx) / (veh.mu * fz) - lim.friction_safety
@@ -104,7 +105,7 @@ def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False
     ind = {
         "steer_limit": [ca.fabs(delta) - lim.max_steer_rad],
         "accel_limit": [ax - lim.max_accel_mps2, lim.min_accel_mps2 - ax],
-        "sideslip_limit": [ca.fabs(sideslip_rad(x_next)) - lim.max_sideslip_rad],
+        "sideslip_limit": [ca.fabs(sideslip_rad(x_next, floor)) - lim.max_sideslip_rad],
         "yaw_rate_limit": [ca.fabs(r) - yaw_cap],
         "friction_limit": [friction_violation(tyres.fx_front_n, tyres.fz_front_n),
                            friction_violation(tyres.fx_rear_n, tyres.fz_rear_n)],

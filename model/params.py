@@ -110,7 +110,11 @@ class VehicleParams(_Params):
     # cd 0.29, frontal area ~2.2 m^2, manufacturer data).
     drag_coeff_kgpm: float = 0.39
     drive_split_front: float = 0.0  # [CR] T_se = 0: rear-wheel drive
-    brake_split_front: float = 0.66  # [CR] T_sb
+    # Front share of the braking force. The ideal (load-proportional) share at 0.92 g is
+    # (lr + 0.92 h) / L = 0.757 for this CoG; [CR]'s T_sb = 0.66 would lock the rear axle first above
+    # ~0.77 g (and spin the car). Real brake systems bias to the front (EBD); 0.75 keeps both axles below
+    # 0.95 mu F_z at full braking on mu = 1 and the front axle saturating first on low mu (stable).
+    brake_split_front: float = 0.75
     # Ego collision shape: two circles covering the l x w = 4.508 m x 1.610 m body ([CR]); centres at
     # +-l/4 from the body centre (taken at the CoG), radius sqrt((l/4)^2 + (w/2)^2).
     ego_radius_m: float = 1.385

@@ -11,10 +11,17 @@ equations (the paper's eq. 3 with aerodynamic drag; Rajamani, "Vehicle Dynamics 
     d'     = delta_rate                           ax' = jerk
 
 Slip angles a_f = atan((vy + l_f r) / vx_s) - d, a_r = atan((vy - l_r r) / vx_s) use a smooth lower bound
-vx_s = smooth_max(vx, 1 m/s) of the speed, so the model is finite at standstill and when reversing. Forces
-come from `model.tyre`. Limitation (documented, not hidden): below ~5 m/s the linear tyre is stiffer than
-the explicit RK2 step of 0.05 s can resolve; the Fiala saturation keeps every value bounded, but predicted
-lateral motion at walking pace is not accurate. The controllers only need it to be finite there.
+vx_s = smooth_max(vx, v_floor) of the speed, so the model is finite at standstill and when reversing.
+Forces come from `model.tyre`.
+
+Why v_floor depends on dt: the linear tyre gives the lateral and yaw modes eigenvalues of about
+-(C_f + C_r) / (m vx) and -(l_f^2 C_f + l_r^2 C_r) / (I_z vx); explicit RK2 is stable only for
+|lambda dt| <= 2.
+For the default car and dt = 0.05 s that needs vx >= 5.4 m/s, so below it the step would chatter (bounded
+by the tyre saturation, but meaningless). `stable_slip_speed_floor` sets v_floor = dt |lambda| vx / 1.6
+(margin 0.8 of the bound), at least 1 m/s: 6.8 m/s for the default car at dt = 0.05 s. Above ~2 v_floor the
+model is the plain single-track model (error < 0.1 %); below it the slip angles are under-estimated on
+purpose (a standard low-speed regularisation), which keeps a braking-to-stop prediction smooth.
 """
 
 from __future__ import annotations
@@ -61,9 +68,11 @@ class Input(IntEnum):
 NX = len(State)
 NU = len(Input)
 
-#: Lower bound of the speed used in slip angles [m/s], and the width of its smooth max [m/s].
+#: Minimum of the speed floor used in slip angles [m/s], and the width of its smooth max [m/s].
 SLIP_SPEED_FLOOR_MPS = 1.0
 SLIP_SPEED_SMOOTHING_MPS = 0.5
+#: Fraction of the explicit-RK2 stability bound |lambda dt| <= 2 that the floor keeps to.
+RK2_STABILITY_MARGIN = 0.8
 #: Regularisation of theta' = |v| at rest [m/s].
 PATH_SPEED_EPS_MPS = 1e-3
 
@@ -82,16 +91,24 @@ class TyreState:
     fz_rear_n: SX
 
 
-def slip_speed(vx_mps: SX) -> SX:
+def stable_slip_speed_floor(veh: VehicleParams, dt_s: SX) -> SX:
+    """Speed floor [m/s] below which the linear tyre modes would be unstable for RK2 with step dt_s."""
+    lateral = (veh.cornering_stiffness_front_npr + veh.cornering_stiffness_rear_npr) / veh.mass_kg
+    yaw = (veh.lf_m**2 * veh.cornering_stiffness_front_npr
+           + veh.lr_m**2 * veh.cornering_stiffness_rear_npr) / veh.yaw_inertia_kgm2
+    return ca.fmax(SLIP_SPEED_FLOOR_MPS, dt_s * ca.fmax(lateral, yaw) / (2.0 * RK2_STABILITY_MARGIN))
+
+
+def slip_speed(vx_mps: SX, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> SX:
     """Smooth lower bound of vx used in the slip angles [m/s]."""
-    return smooth_max(vx_mps, SLIP_SPEED_FLOOR_MPS, SLIP_SPEED_SMOOTHING_MPS)
+    return smooth_max(vx_mps, floor_mps, SLIP_SPEED_SMOOTHING_MPS)
 
 
-def tyre_state(x: SX, veh: VehicleParams) -> TyreState:
-    """Slip angles and axle forces at state x (vector of `NX`)."""
+def tyre_state(x: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> TyreState:
+    """Slip angles and axle forces at state x (vector of `NX`), slip speed floored at floor_mps."""
     vx, vy, r = x[State.VX], x[State.VY], x[State.R]
     delta, ax = x[State.DELTA], x[State.AX]
-    vxs = slip_speed(vx)
+    vxs = slip_speed(vx, floor_mps)
     alpha_f = ca.atan((vy + veh.lf_m * r) / vxs) - delta
     alpha_r = ca.atan((vy - veh.lr_m * r) / vxs)
     loads = normal_loads(ax, veh)
@@ -103,11 +120,11 @@ def tyre_state(x: SX, veh: VehicleParams) -> TyreState:
     return TyreState(alpha_f, alpha_r, fxf, fxr, fyf, fyr, loads.front_n, loads.rear_n)
 
 
-def dynamics(x: SX, u: SX, veh: VehicleParams) -> SX:
+def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> SX:
     """Continuous-time state derivative x' = f(x, u) (SX column of `NX`)."""
     psi, vx, vy, r = x[State.PSI], x[State.VX], x[State.VY], x[State.R]
     delta = x[State.DELTA]
-    t = tyre_state(x, veh)
+    t = tyre_state(x, veh, floor_mps)
     cos_d, sin_d = ca.cos(delta), ca.sin(delta)
     front_lat = t.fx_front_n * sin_d + t.fy_front_n * cos_d
     front_lon = t.fx_front_n * cos_d - t.fy_front_n * sin_d
@@ -127,15 +144,18 @@ def dynamics(x: SX, u: SX, veh: VehicleParams) -> SX:
 
 
 def rk2_step(x: SX, u: SX, dt_s: SX, veh: VehicleParams) -> SX:
-    """One explicit-midpoint (RK2) step of length dt_s with the input held: x + dt f(x + dt/2 f(x, u), u)."""
-    k1 = dynamics(x, u, veh)
-    k2 = dynamics(x + 0.5 * dt_s * k1, u, veh)
+    """One explicit-midpoint (RK2) step of length dt_s with the input held: x + dt f(x + dt/2 f(x, u), u).
+
+    The slip-speed floor is `stable_slip_speed_floor(veh, dt_s)` (see the module docstring)."""
+    floor = stable_slip_speed_floor(veh, dt_s)
+    k1 = dynamics(x, u, veh, floor)
+    k2 = dynamics(x + 0.5 * dt_s * k1, u, veh, floor)
     return x + dt_s * k2
 
 
-def sideslip_rad(x: SX) -> SX:
+def sideslip_rad(x: SX, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> SX:
     """Body sideslip angle beta = atan(vy / vx_s) [rad] (same speed floor as the slip angles)."""
-    return ca.atan(x[State.VY] / slip_speed(x[State.VX]))
+    return ca.atan(x[State.VY] / slip_speed(x[State.VX], floor_mps))
 
 
 def dynamics_function(veh: VehicleParams | None = None) -> ca.Function:

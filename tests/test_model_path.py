@@ -1,0 +1,55 @@
+"""Reference path: numeric geometry, and the symbolic contouring / lag errors against it."""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from model.path import ReferencePath, contouring_lag, lateral_offset, reference_point
+
+
+def _symbolic_point(path: ReferencePath, n_slots: int = 4) -> ca.Function:
+    theta = ca.SX.sym("theta")
+    rows = path.padded(n_slots).tolist()
+    return ca.Function("ref", [theta], [ca.vertcat(*reference_point(theta, rows))])
+
+
+def test_arc_geometry_is_a_circle():
+    radius = 50.0
+    path = ReferencePath.from_pieces([(20.0, 0.0), (math.pi * radius / 2, 1 / radius), (30.0, 0.0)])
+    # after the quarter circle the heading is +90 deg and the end is (20 + R, R)
+    x, y, phi = path.point(np.array([20.0 + math.pi * radius / 2]))
+    np.testing.assert_allclose([x[0], y[0], phi[0]], [20.0 + radius, radius, math.pi / 2], atol=1e-9)
+    # every arc point is at distance R from the centre (20, R)
+    s = np.linspace(20.0, 20.0 + math.pi * radius / 2, 17)
+    x, y, _ = path.point(s)
+    np.testing.assert_allclose(np.hypot(x - 20.0, y - radius), radius, rtol=1e-12)
+
+
+def test_symbolic_reference_matches_numeric_everywhere():
+    path = ReferencePath.from_pieces([(15.0, 0.0), (40.0, 0.02), (25.0, -0.03), (10.0, 0.0)])
+    f = _symbolic_point(path)
+    for s in np.linspace(-5.0, 120.0, 61):  # includes before the start and beyond the end
+        num = np.array(path.point(np.array([s]))).ravel()
+        np.testing.assert_allclose(np.asarray(f(s)).ravel(), num, atol=1e-9)
+
+
+def test_contouring_and_lag_signs():
+    theta, X, Y = ca.SX.sym("t"), ca.SX.sym("X"), ca.SX.sym("Y")
+    rows = ReferencePath.straight().padded(1).tolist()
+    ref = reference_point(theta, rows)
+    f = ca.Function("e", [theta, X, Y], [ca.vertcat(*contouring_lag(X, Y, ref), lateral_offset(X, Y, ref))])
+    e_c, e_l, d = np.asarray(f(10.0, 12.0, 1.5)).ravel()
+    assert e_c == pytest.approx(-1.5)  # left of the path: negative contouring error
+    assert d == pytest.approx(1.5)
+    assert e_l == pytest.approx(-2.0)  # ahead of the reference point: negative lag error
+
+
+def test_path_validation():
+    with pytest.raises(ValueError, match="s_start_m must increase"):
+        ReferencePath(np.array([[0, 0, 0, 0, 0], [0, 1, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="left_edge_m"):
+        ReferencePath.straight(left_edge_m=-2.0, right_edge_m=-1.0)
+    with pytest.raises(ValueError, match="length"):
+        ReferencePath.from_pieces([(0.0, 0.0)])
