@@ -1,0 +1,66 @@
+"""The batched rollout evaluator of the vehicle model, on any backend.
+
+The `c` and `cuda` kernels come from the sources that `mmppi codegen` writes into
+`mmppi/generated/<model>/` (so no CasADi is needed at run time, e.g. on a GPU machine); if they are missing
+they are generated on the fly from `model.build_step`. The `casadi` backend is CasADi's own evaluation.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+GENERATED_DIR = Path(__file__).with_name("generated")
+
+
+def model_name(n_obstacles: int, n_path_segments: int, smooth: bool = False) -> str:
+    """Directory / kernel name of one model configuration, e.g. `step_o2_s4`."""
+    return f"step_o{n_obstacles}_s{n_path_segments}" + ("_smooth" if smooth else "")
+
+
+def model_meta(n_obstacles: int, n_path_segments: int) -> dict[str, Any]:
+    """What the generated spec records about the model (checked when loading)."""
+    from model.layout import ParamLayout
+    from model.vehicle import Input, State
+
+    layout = ParamLayout(n_obstacles=n_obstacles, n_path_segments=n_path_segments)
+    return {
+        "model": model_name(n_obstacles, n_path_segments),
+        "states": [s.name for s in State],
+        "inputs": [i.name for i in Input],
+        "param_blocks": [[name, n] for name, n in layout.blocks],
+    }
+
+
+def generate_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
+    """`codegen.RolloutSources` of the model's step (needs CasADi)."""
+    from codegen import generate_rollout_sources
+    from model import build_step
+
+    sm = build_step(n_obstacles=n_obstacles, n_path_segments=n_path_segments)
+    fn = sm.fn
+    return generate_rollout_sources(fn, meta=model_meta(n_obstacles, n_path_segments))
+
+
+@cache
+def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int = 50, n_obstacles: int = 2,
+                      n_path_segments: int = 4, threads: int = 0) -> Any:
+    """Rollout evaluator `ev(x0, u_mean, eps, group, p, u_lo, u_hi, want_u, want_traj, out)` (see codegen).
+
+    Cached per configuration: building a kernel takes seconds, calling it microseconds.
+    """
+    import codegen
+
+    threads_arg = threads or None
+    if backend == "casadi":
+        from model import build_step
+
+        fn = build_step(n_obstacles=n_obstacles, n_path_segments=n_path_segments).fn
+        return codegen.compile_rollout(fn, horizon, backend="casadi", dtype=dtype, threads=threads_arg)
+    directory = GENERATED_DIR / model_name(n_obstacles, n_path_segments)
+    if directory.is_dir():
+        sources = codegen.read_rollout_sources(directory)
+    else:
+        sources = generate_sources(n_obstacles, n_path_segments)
+    return codegen.load_rollout(sources, backend=backend, dtype=dtype, horizon=horizon, threads=threads_arg)
