@@ -107,9 +107,14 @@ class _SamplingController:
         return a.get() if hasattr(a, "get") else np.asarray(a)
 
     def reset(self, u_init: np.ndarray | None = None) -> None:
-        """Forget the previous solution (prior = zeros, or the given (T, nu) sequence)."""
+        """Forget the previous solution (last plan = zeros, or the given (T, nu) sequence)."""
         T = self.settings.horizon
-        self.u_prev = np.zeros((T, NU)) if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
+        self.u_last = np.zeros((T, NU)) if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
+        self._shift = True
+
+    def prior(self) -> np.ndarray:
+        """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration)."""
+        return shifted(self.u_last) if self._shift else self.u_last.copy()
 
     def _group_index(self, counts: tuple[int, ...]) -> Any:
         if counts not in self._groups:
@@ -142,7 +147,7 @@ class _SamplingController:
     def _fallback(self, x: np.ndarray, why: str, t0: float) -> Plan:
         """Maximum braking with the steering held, flagged; the next prior is that braking sequence."""
         u = self._braking_sequence(x)
-        self.u_prev = shifted(u)
+        self.u_last = u
         T = self.settings.horizon
         empty = np.full((0, T + 1, NX), np.nan)
         return Plan(u_applied=u[0].copy(), u_plan=u, x_plan=np.full((T + 1, NX), np.nan), cost=float("nan"),
@@ -156,6 +161,8 @@ class _SamplingController:
         xp, s = self.xp, self.settings
         t = time.perf_counter()
         eps = sampler.sample(counts, out=self._eps)
+        # the first sample of each mode is its unperturbed mean, so the best sample is never worse than it
+        eps[:, :, np.cumsum([0, *counts[:-1]])] = 0
         timings["sample"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         group = self._group_index(tuple(counts))
@@ -213,9 +220,14 @@ class _SamplingController:
         self._out = self.ev.alloc(self.settings.samples, want_u=True) if hasattr(self.ev, "alloc") else None
 
     def step(self, x: np.ndarray, obstacles: Any = (), path: ReferencePath | None = None,
-             v_ref_mps: float | None = None) -> Plan:
-        """One control step from state x (nx,) with perceived obstacles (n, 5) `(x, y, vx, vy, radius)`."""
+             v_ref_mps: float | None = None, shift: bool = True) -> Plan:
+        """One control step from state x (nx,) with perceived obstacles (n, 5) `(x, y, vx, vy, radius)`.
+
+        `shift=False` re-optimises from the last plan unshifted: a further iteration at the same time
+        (open-loop studies); in a closed loop each step is one dt later, so the default shifts.
+        """
         t0 = time.perf_counter()
+        self._shift = shift
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (NX,):
             raise ValueError(f"state must have shape ({NX},) = [X, Y, psi, vx, vy, r, theta, delta, ax], "
@@ -235,7 +247,7 @@ class _SamplingController:
                 modes: tuple[ModeResult, ...], selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray,
                 timings: dict[str, float], t0: float, encounter=None) -> Plan:
         u_plan = np.clip(u_plan, self._host(self.u_lo), self._host(self.u_hi))
-        self.u_prev = shifted(u_plan)
+        self.u_last = u_plan
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         return Plan(u_applied=u_plan[0].copy(), u_plan=u_plan, x_plan=x_plan, cost=cost, modes=modes,
                     selected=selected, rollouts=rollouts, rollout_modes=rollout_modes, timings_ms=timings,
@@ -259,7 +271,7 @@ class MPPI(_SamplingController):
         timings: dict[str, float] = {}
         p, _ = self._params(x, obstacles, path, v_ref_mps)
         counts = [self.settings.samples]
-        prior = shifted(self.u_prev)
+        prior = self.prior()
         per_mode, res = self._sample_and_weight(x, [prior], ["prior"], p[None, :], counts, self.sampler,
                                                 timings)
         if per_mode[0] is None:
@@ -295,13 +307,35 @@ class MultiModalMPPI(_SamplingController):
     def mode_means(self, x: np.ndarray, obstacles: np.ndarray, encounter) -> dict[str, np.ndarray]:
         """Mean sequence (T, nu) of every active mode."""
         s, veh, lim = self.settings, self.vehicle, self.limits
-        means = {"prior": shifted(self.u_prev)}
+        means = {"prior": self.prior()}
         if encounter is not None and encounter.critical:
             means["brake"] = longitudinal_mode(x, braking_limit_mps2(veh, lim), s.horizon, s.dt_s, lim)
             means["accel"] = longitudinal_mode(x, acceleration_limit_mps2(veh, lim), s.horizon, s.dt_s, lim)
             means["evasive"], _ = evasive_mode(x, obstacles[encounter.index], self.path, veh, lim, s.horizon,
                                                s.dt_s, s.evasive_lateral_share)
         return means
+
+    def combine(self, x: np.ndarray, means: list[np.ndarray], costs: np.ndarray, trajs: np.ndarray,
+                p_nominal: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """Guarded blend of the mode means (module docstring, step 5).
+
+        Args:
+            means: per mode (T, nu) weighted mean; costs (M,) their re-rolled nominal costs; trajs
+                (M, T+1, nx) their re-rolled trajectories; p_nominal the nominal parameter vector.
+        Returns:
+            (u_plan (T, nu), x_plan (T+1, nx), cost, alpha (M,) the softmax weights of the modes).
+        """
+        c = np.where(np.isfinite(costs), costs, np.inf)
+        alpha = np.exp(-(c - c.min()) / self.settings.combine_temperature)
+        alpha /= alpha.sum()
+        best = int(np.argmin(c))
+        u_plan, x_plan, plan_cost = means[best], trajs[best], float(c[best])
+        if len(means) > 1 and alpha.max() < 1.0 - 1e-9:
+            blend = sum(a * m for a, m in zip(alpha, means, strict=True))
+            b_cost, b_traj, _ = self._reroll(x, [blend], p_nominal)
+            if np.isfinite(b_cost[0]) and b_cost[0] <= plan_cost:
+                u_plan, x_plan, plan_cost = blend, b_traj[0], float(b_cost[0])
+        return u_plan, x_plan, plan_cost, alpha
 
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:
         s, xp = self.settings, self.xp
@@ -328,17 +362,8 @@ class MultiModalMPPI(_SamplingController):
         finite = np.isfinite(cost)
         if not finite.any():
             return self._fallback(x, "every mode mean has a non-finite cost", t0)
-        c = np.where(finite, cost, np.inf)
-        alpha = np.exp(-(c - c.min()) / s.combine_temperature)
-        alpha /= alpha.sum()
         means_h = [self._host(m).astype(float) for m in mode_means]
-        best = int(np.argmin(c))
-        u_plan, x_plan, plan_cost = means_h[best], traj[best], float(c[best])
-        if len(ok) > 1 and alpha.max() < 1.0 - 1e-9:
-            blend = sum(a * m for a, m in zip(alpha, means_h, strict=True))
-            b_cost, b_traj, _ = self._reroll(x, [blend], p)
-            if np.isfinite(b_cost[0]) and b_cost[0] <= plan_cost:
-                u_plan, x_plan, plan_cost = blend, b_traj[0], float(b_cost[0])
+        u_plan, x_plan, plan_cost, alpha = self.combine(x, means_h, cost, traj, p)
         timings["combine"] = 1e3 * (time.perf_counter() - t)
         results, j = [], 0
         for m in MODES:

@@ -175,5 +175,6 @@ class GaussianSampler(_Sampler):
                    (key, np.int32(self.dim), np.int32(self.nu), np.int32(n), self.sigma, out,
                     np.int32(K), np.int32(col0)))
         else:
-            z = self.rng.standard_normal((self.dim, n)) * np.tile(self.sigma.astype(float), self.horizon)[:, None]
+            scale = np.tile(self.sigma.astype(float), self.horizon)[:, None]
+            z = self.rng.standard_normal((self.dim, n)) * scale
             out.reshape(self.dim, K)[:, col0:col0 + n] = z

@@ -23,9 +23,9 @@ class ControllerSettings:
     samples: int = 2600  # K, total over all modes (the paper's 2600)
     horizon: int = 50  # T steps
     dt_s: float = 0.05  # prediction step (the controller runs at 1 / dt = 20 Hz)
-    temperature: float = 20.0  # lambda of the importance weights [cost units]
-    sigma_steer_rate_radps: float = 0.25  # std of the steer-rate perturbation
-    sigma_jerk_mps3: float = 6.0  # std of the jerk perturbation
+    temperature: float = 10.0  # lambda of the importance weights [cost units]
+    sigma_steer_rate_radps: float = 0.1  # std of the steer-rate perturbation
+    sigma_jerk_mps3: float = 4.0  # std of the jerk perturbation
     # share of the samples per mode (prior, brake, accel, evasive) while the modes are active
     mode_split: tuple[float, float, float, float] = (0.4, 0.2, 0.2, 0.2)
     tcpa_threshold_s: float = 2.0  # modes 2-4 active below this TCPA (the paper's 2 s)
@@ -91,7 +91,8 @@ class ControllerSettings:
         known = {f.name for f in fields(cls)}
         unknown = set(data) - known
         if unknown:
-            raise ValueError(f"{path}: unknown controller setting(s) {sorted(unknown)}; known: {sorted(known)}")
+            raise ValueError(f"{path}: unknown controller setting(s) {sorted(unknown)}; "
+                             f"known: {sorted(known)}")
         if "mode_split" in data:
             data["mode_split"] = tuple(data["mode_split"])
         return cls(**data)

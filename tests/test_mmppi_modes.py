@@ -1,0 +1,116 @@
+"""Mode activation (TCPA) and the mean sequences of the braking, acceleration and evasive modes."""
+
+import numpy as np
+import pytest
+
+from mmppi.modes import (
+    acceleration_limit_mps2,
+    braking_limit_mps2,
+    evasive_mode,
+    keep_most_critical,
+    longitudinal_mode,
+    most_critical,
+    plan_swerve,
+    tcpa_dcpa,
+)
+from model import Limits, ReferencePath, VehicleParams, build_step
+from model.cost import TERMS
+from model.vehicle import NX, Input, State
+
+VEH, LIM = VehicleParams(), Limits()
+
+
+def ego(vx=20.0, **kw):
+    x = np.zeros(NX)
+    x[State.VX] = vx
+    for name, value in kw.items():
+        x[State[name.upper()]] = value
+    return x
+
+
+def test_tcpa_head_on_crossing_receding_static():
+    x = ego(20.0)
+    obs = np.array([
+        [100.0, 0.0, -20.0, 0.0, 1.0],  # head-on: closing at 40 m/s -> 2.5 s, dcpa 0
+        [40.0, -20.0, 0.0, 10.0, 1.0],  # crossing: both reach (40, 0) at t = 2 s
+        [-30.0, 0.0, -5.0, 0.0, 1.0],  # behind and receding -> 0
+        [60.0, 3.0, 0.0, 0.0, 1.0],  # static, 3 m beside the lane: t = 3 s, dcpa 3
+    ])
+    t, d = tcpa_dcpa(x, obs)
+    np.testing.assert_allclose(t, [2.5, 2.0, 0.0, 3.0], atol=1e-12)
+    np.testing.assert_allclose(d, [0.0, 0.0, 30.0, 3.0], atol=1e-12)
+
+
+def test_modes_activate_only_for_a_close_possible_collision():
+    x = ego(25.0)
+    assert most_critical(x, np.zeros((0, 5)), VEH, LIM, 2.0) is None
+    near = most_critical(x, [[45.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # 1.8 s ahead, in lane
+    assert near.critical and near.tcpa_s == pytest.approx(1.8)
+    far = most_critical(x, [[75.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # 3 s ahead
+    assert not far.critical
+    beside = most_critical(x, [[45.0, 8.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # passes 8 m beside
+    assert not beside.critical
+    # the possible collision wins over a nearer harmless one
+    both = most_critical(x, [[20.0, 8.0, 0.0, 0.0, 1.0], [45.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)
+    assert both.index == 1 and both.critical
+
+
+def test_keep_most_critical():
+    x = ego(20.0)
+    obs = np.array([[200.0, 0, 0, 0, 1], [30.0, 0, 0, 0, 1], [30.0, 10, 0, 0, 1], [50.0, 0, 0, 0, 1]])
+    kept, dropped = keep_most_critical(x, obs, 2)
+    assert dropped == 2 and sorted(kept[:, 0].tolist()) == [30.0, 50.0] and kept[:, 1].tolist() == [0, 0]
+
+
+def _terms_along(u, x0, mu=1.0, steps=50):
+    """Unweighted cost terms along the prediction of u from x0 (CasADi reference)."""
+    sm = build_step()
+    p = sm.default_p(vehicle=VehicleParams(mu=mu), v_ref_mps=x0[State.VX])
+    x, rows = x0.copy(), []
+    for k in range(steps):
+        x, _ = sm(x, u[k], k, p)
+        rows.append(np.asarray(sm.terms(x, u[k], k, p)).ravel())
+    return np.array(rows), x
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.5, 0.3])
+def test_brake_and_accel_means_respect_limits_and_friction(mu):
+    veh = VehicleParams(mu=mu)
+    targets = [(braking_limit_mps2(veh, LIM), "brake"), (acceleration_limit_mps2(veh, LIM), "accel")]
+    for target, kind in targets:
+        x0 = ego(20.0, ax=0.5)
+        u = longitudinal_mode(x0, target, 50, 0.05, LIM)
+        assert np.all(u[:, Input.DELTA_RATE] == 0)
+        assert np.all(np.abs(u[:, Input.JERK]) <= LIM.max_jerk_mps3 + 1e-12)
+        ax = x0[State.AX] + np.cumsum(u[:, Input.JERK]) * 0.05
+        assert ax[-1] == pytest.approx(target) and LIM.min_accel_mps2 <= target <= LIM.max_accel_mps2
+        rows, _ = _terms_along(u, x0, mu)
+        friction = rows[:, TERMS.index("friction_limit")]
+        assert friction.sum() == 0, f"{kind} mode on mu={mu} breaks the friction margin"
+    assert braking_limit_mps2(VehicleParams(mu=1.0), LIM) == LIM.min_accel_mps2  # actuator-limited on dry
+
+
+def test_swerve_side_and_shape():
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    x = ego(25.0)
+    # obstacle in the right lane: plenty of room on the left
+    s = plan_swerve(x, np.array([40.0, 0.0, 0.0, 0.0, 1.0]), path, VEH, LIM)
+    assert s.lateral_shift_m > 3.0 and s.longitudinal_accel_mps2 < 0
+    # obstacle in the left lane with the ego there: swerve right
+    s = plan_swerve(ego(25.0, y=3.5), np.array([40.0, 3.5, 0.0, 0.0, 1.0]), path, VEH, LIM)
+    assert s.lateral_shift_m < -2.0
+    a_total = LIM.friction_safety * VEH.mu * 9.81
+    assert np.hypot(s.lateral_accel_mps2, s.longitudinal_accel_mps2) == pytest.approx(a_total, rel=1e-9)
+
+
+def test_evasive_mean_within_limits_and_moves_sideways():
+    path = ReferencePath.straight()
+    x0 = ego(25.0)
+    u, swerve = evasive_mode(x0, np.array([45.0, 0.0, 0.0, 0.0, 1.0]), path, VEH, LIM, 50, 0.05)
+    assert np.all(np.abs(u[:, Input.DELTA_RATE]) <= LIM.max_steer_rate_radps + 1e-12)
+    assert np.all(np.abs(u[:, Input.JERK]) <= LIM.max_jerk_mps3 + 1e-12)
+    delta = np.cumsum(u[:, Input.DELTA_RATE]) * 0.05
+    assert np.abs(delta).max() <= LIM.max_steer_rad
+    rows, x_end = _terms_along(u, x0)
+    assert x_end[State.Y] > 2.0  # it did move to the left lane
+    assert rows[:, TERMS.index("sideslip_limit")].sum() <= 2  # and stayed (almost) stable
