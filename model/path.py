@@ -85,6 +85,20 @@ class ReferencePath:
         chord = ds * np.sinc(half / np.pi)
         return x0 + chord * np.cos(p0 + half), y0 + chord * np.sin(p0 + half), p0 + k * ds
 
+    def project(self, x_m: float, y_m: float, s_guess_m: float, window_m: float = 30.0) -> float:
+        """Arc length of the path point closest to (x, y), searched within s_guess +- window [m]."""
+        s = np.linspace(s_guess_m - window_m, s_guess_m + window_m, 601)
+        px, py, _ = self.point(s)
+        i = int(np.argmin((px - x_m) ** 2 + (py - y_m) ** 2))
+        fine = np.linspace(s[max(i - 1, 0)], s[min(i + 1, len(s) - 1)], 101)
+        px, py, _ = self.point(fine)
+        return float(fine[int(np.argmin((px - x_m) ** 2 + (py - y_m) ** 2))])
+
+    def lateral_offset(self, x_m: float, y_m: float, s_m: float) -> float:
+        """Signed lateral offset (left positive) of (x, y) from the path point at s [m]."""
+        px, py, phi = self.point(s_m)
+        return float(-math.sin(phi) * (x_m - px) + math.cos(phi) * (y_m - py))
+
     def edge_polyline(self, s_m: np.ndarray, offset_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Points at a signed lateral offset (left positive) along the path, for drawing."""
         x, y, phi = self.point(s_m)

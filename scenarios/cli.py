@@ -1,8 +1,9 @@
-"""The `mmppi` command line (see ../shared/DESIGN.md for the contract)."""
+"""The `mmppi` command line (contract in ../shared/DESIGN.md)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -14,29 +15,141 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from scenarios.openloop import openloop_demo
+def _cmd_codegen(args: argparse.Namespace) -> int:
+    from mmppi.evaluator import GENERATED_DIR, generate_sources, model_name
 
-    openloop_demo(Path(args.out))
+    sources = generate_sources(args.obstacles, args.path_segments)
+    directory = GENERATED_DIR / model_name(args.obstacles, args.path_segments)
+    if args.check:
+        stale = sources.stale_files(directory)
+        if stale:
+            print(f"generated kernels in {directory} are stale or missing: {', '.join(stale)}\n"
+                  "run `mmppi codegen` and commit the result", file=sys.stderr)
+            return 1
+        print(f"generated kernels in {directory} are up to date ({len(sources.sources)} sources)")
+        return 0
+    for path in sources.write(directory):
+        print(f"wrote {path}")
     return 0
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from scenarios import catalog
+
+    for name in catalog.available():
+        s = catalog.load(name)
+        reveal = f"TTC {s.reveal_ttc_s} s" if s.reveal == "ttc" else s.reveal
+        print(f"{name:12s} mu = {s.mu:4.2f}  {s.speed_mps * 3.6:5.1f} km/h  reveal: {reveal:10s} "
+              f"{s.description}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from scenarios.runner import run_one
+
+    out = Path(args.out or f"results/{args.scenario}/{args.controller}")
+    res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
+                  args.speed, args.plant, args.latency, out)
+    return 0 if res.summary["success"] or not args.strict else 1
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from scenarios.runner import compare
+
+    out = Path(args.out or f"results/{args.scenario}")
+    compare(args.scenario, args.controllers.split(","), out, backend=args.backend, seed=args.seed,
+            samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
+            latency=args.latency)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    if args.openloop:
+        from scenarios.openloop import openloop_demo
+
+        openloop_demo(Path(args.out))
+        return 0
+    from scenarios.runner import demo
+
+    demo(Path(args.out), backend=args.backend)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from mmppi.bench import run_bench
+
+    report = run_bench(kind=args.controller, backends=args.backend, samples=args.samples,
+                       horizon=args.horizon, repeats=args.repeats, verbose=not args.json)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return 0
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="a built-in scenario (see `mmppi scenarios`) or a scenario TOML file")
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
+    p.add_argument("--mu", type=float, help="override the road friction")
+    p.add_argument("--ttc", type=float, help="override the reveal TTC [s]")
+    p.add_argument("--speed", type=float, help="override the initial and reference speed [m/s]")
+    p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"))
+    p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
+    p.add_argument("--out", help="output directory")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mmppi", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("info", help="print a summary of the prediction model and its parameter layout")
+    p = sub.add_parser("info", help="summary of the prediction model and its parameter layout")
     p.set_defaults(func=_cmd_info)
 
-    p = sub.add_parser("demo", help="the main demo (currently: model summary and open-loop manoeuvres)")
+    p = sub.add_parser("codegen", help="regenerate the kernel sources from the symbolic model")
+    p.add_argument("--check", action="store_true", help="fail if the committed sources are stale")
+    p.add_argument("--obstacles", type=int, default=2, help="obstacle slots of the model")
+    p.add_argument("--path-segments", type=int, default=4, help="path segment slots of the model")
+    p.set_defaults(func=_cmd_codegen)
+
+    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p.set_defaults(func=_cmd_scenarios)
+
+    p = sub.add_parser("run", help="one closed-loop run: summary.json, trace.npz and figures")
+    _add_run_options(p)
+    p.add_argument("--controller", default="mmppi", choices=("mmppi", "mppi", "nlp"))
+    p.add_argument("--strict", action="store_true", help="exit 1 when the run does not succeed")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("compare", help="several controllers on one scenario, side by side")
+    _add_run_options(p)
+    p.add_argument("--controllers", default="mmppi,mppi", help="comma-separated (mmppi,mppi,nlp)")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("demo", help="MMPPI vs MPPI on the four reference scenarios (what `make demo` runs)")
     p.add_argument("--out", default="results", help="output directory (default: results)")
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
+    p.add_argument("--openloop", action="store_true", help="only the model summary and open-loop figure")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
+    p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),
+                   help="repeatable; default: c (and cuda when a GPU is present)")
+    p.add_argument("--controller", default="all", choices=("all", "rollout", "mmppi", "mppi"))
+    p.add_argument("--samples", type=int, default=2600)
+    p.add_argument("--horizon", type=int, default=50)
+    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as err:
+        print(f"mmppi: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,0 +1,229 @@
+"""Closed loop: the plant at 1 kHz, a controller at 20 Hz, perception, metrics and the run's trace.
+
+Per control period (50 plant steps of 1 ms):
+1. state estimate: the plant's X, Y, psi, vx, vy, r; theta = the arc length of the path point closest to
+   the car (a projection, so that a swerve does not leave theta running ahead of the car); delta and ax
+   are the controller's own command integrators (what it asked the actuators for; the plant's actuators
+   track them with their own dynamics). Optional Gaussian measurement noise.
+2. perceived obstacles (latched reveal, `scenarios.world.Perception`);
+3. `plan = controller.step(x_est, obstacles)`; the applied rates (steer rate, jerk) are held for the period
+   and integrated at 1 kHz into the steer-angle and acceleration commands (clipped to the limits). In
+   latency mode the new rates take effect only after the measured solve time; otherwise the plant waits
+   for the controller (lockstep).
+4. checks every 5 ms: collision (an ego collision circle overlaps an obstacle's true shape), off road (a
+   body corner beyond a road edge), loss of control (the plant's spin flag).
+The run ends at the goal (passed `goal_s_m`), a safe stop (speed < 0.1 m/s held 0.5 s, no collision),
+a collision, loss of control, or the time-out. Deterministic per seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from model.params import Limits, VehicleParams
+from model.vehicle import NX, State
+from scenarios.catalog import Scenario
+from scenarios.world import EGO_LENGTH_M, EGO_WIDTH_M, box_corners, point_polygon_distance
+
+PLANT_DT_S = 1e-3
+CONTROL_DT_S = 0.05
+CHECK_EVERY = 5  # plant steps between collision / off-road checks
+STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
+TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
+                "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
+                "u_steer_rate_radps", "u_jerk_mps3", "solve_ms", "tcpa_s", "n_perceived", "fallback",
+                "w_prior", "w_brake", "w_accel", "w_evasive", "plan_cost")
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced: the summary (DESIGN.md schema), the 20 Hz trace, plans for figures."""
+
+    summary: dict[str, Any]
+    trace: dict[str, np.ndarray]
+    plans_xy: np.ndarray  # (n_steps, T+1, 2) planned positions per control step
+    rollouts_xy: list[np.ndarray] = field(default_factory=list)  # per step (n, T+1, 2)
+    rollout_modes: list[np.ndarray] = field(default_factory=list)
+    selected: list[str] = field(default_factory=list)
+    reveal_step: int | None = None
+    events: dict[str, float] = field(default_factory=dict)
+
+
+def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int = 0, samples: int = 2600,
+                    settings: Any = None) -> Any:
+    """A controller for the scenario (friction mu known to the controller, reference = scenario speed)."""
+    from mmppi.settings import ControllerSettings
+
+    vehicle = VehicleParams(mu=scenario.mu)
+    s = settings or ControllerSettings(backend=backend, seed=seed, samples=samples)
+    kwargs = dict(vehicle=vehicle, path=scenario.path, v_ref_mps=scenario.speed_mps)
+    if name == "mmppi":
+        from mmppi.controller import MultiModalMPPI
+
+        return MultiModalMPPI(s, **kwargs)
+    if name == "mppi":
+        from mmppi.controller import MPPI
+
+        return MPPI(s, **kwargs)
+    if name == "nlp":
+        try:
+            from mmppi.nlp import NLPController
+        except ImportError as err:
+            raise ValueError("controller 'nlp' is not available yet (NLP baseline issue)") from err
+        return NLPController(s, **kwargs)
+    raise ValueError(f"unknown controller {name!r}; choose mmppi, mppi or nlp")
+
+
+def make_plant(kind: str, scenario: Scenario) -> Any:
+    if kind == "double-track":
+        from scenarios.plant import DoubleTrackPlant
+
+        return DoubleTrackPlant(mu=scenario.mu)
+    if kind == "commonroad-std":
+        from scenarios.commonroad_plant import CommonRoadSTDPlant
+
+        return CommonRoadSTDPlant(mu=scenario.mu)
+    raise ValueError(f"unknown plant {kind!r}; choose double-track or commonroad-std")
+
+
+def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.ndarray, float]:
+    c, s = math.cos(psi), math.sin(psi)
+    offs = np.array([veh.ego_offset_front_m, veh.ego_offset_rear_m])
+    return np.stack([x + offs * c, y + offs * s], axis=1), veh.ego_radius_m
+
+
+def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
+                    samples: int = 2600, plant: str = "double-track", latency: bool = False,
+                    noise_std: float = 0.0, progress: Any = None, settings: Any = None) -> RunResult:
+    """Run one scenario closed loop; `progress(text)` is called about once per simulated second."""
+    rng = np.random.default_rng(seed)
+    ctl = make_controller(controller, scenario, backend, seed, samples, settings)
+    sim = make_plant(plant, scenario)
+    veh, lim = VehicleParams(mu=scenario.mu), Limits()
+    perception = scenario.perception()
+    path = scenario.path
+    x0, y0, psi0 = (float(v) for v in path.point(0.0))
+    sim.reset(x=x0 - math.sin(psi0) * scenario.ego_y_m, y=y0 + math.cos(psi0) * scenario.ego_y_m, psi=psi0,
+              speed_mps=scenario.speed_mps)
+
+    steps_per_ctrl = round(CONTROL_DT_S / PLANT_DT_S)
+    n_ctrl = int(math.ceil(scenario.duration_s / CONTROL_DT_S))
+    cmd_steer = cmd_ax = 0.0
+    u = np.zeros(2)
+    theta = 0.0
+    rows: list[list[float]] = []
+    plans_xy, rollouts_xy, rollout_modes, selected = [], [], [], []
+    events: dict[str, float] = {}
+    min_clear, off_road, collision, stopped_since = math.inf, False, False, None
+    reveal_step, solve_ms, modes_count = None, [], Counter()
+    end_reason = "timeout"
+    wall0 = time.perf_counter()
+
+    for k in range(n_ctrl):
+        st = sim.state
+        t = st.t_s
+        theta = path.project(st.x_m, st.y_m, theta)
+        x_est = np.zeros(NX)
+        x_est[[State.X, State.Y, State.PSI, State.VX, State.VY, State.R]] = (
+            st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps)
+        if noise_std > 0:
+            x_est[: State.THETA] += rng.normal(0.0, noise_std, State.THETA) * [0.05, 0.05, 0.002, 0.05,
+                                                                                0.02, 0.002]
+        x_est[State.THETA], x_est[State.DELTA], x_est[State.AX] = theta, cmd_steer, cmd_ax
+        speed = math.hypot(st.vx_mps, st.vy_mps)
+        perceived = perception.perceive(t, np.array([st.x_m, st.y_m]), st.psi_rad, speed)
+        if len(perceived) and reveal_step is None:
+            reveal_step, events["reveal_s"] = k, t
+        plan = ctl.step(x_est, perceived)
+        solve = plan.timings_ms.get("total", float("nan"))
+        solve_ms.append(solve)
+        modes_count[plan.selected] += 1
+        selected.append(plan.selected)
+        plans_xy.append(plan.x_plan[:, [State.X, State.Y]].astype(np.float32))
+        rollouts_xy.append(plan.rollouts[:, :, [State.X, State.Y]].astype(np.float32))
+        rollout_modes.append(plan.rollout_modes)
+        weights = {m.name: m.weight for m in plan.modes}
+        rows.append([t, st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps, st.steer_rad,
+                     st.ax_mps2, st.ay_mps2, float(np.max(st.friction_use)), st.sideslip_rad, theta,
+                     cmd_steer, cmd_ax, *plan.u_applied, solve, plan.tcpa_s, len(perceived),
+                     float(plan.fallback), *(weights.get(m, 0.0) for m in ("prior", "brake", "accel",
+                                                                           "evasive")), plan.cost])
+        delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
+        for j in range(steps_per_ctrl):
+            if j == delay:
+                u = plan.u_applied
+            cmd_steer = float(np.clip(cmd_steer + u[0] * PLANT_DT_S, -lim.max_steer_rad, lim.max_steer_rad))
+            cmd_ax = float(np.clip(cmd_ax + u[1] * PLANT_DT_S, lim.min_accel_mps2, lim.max_accel_mps2))
+            sim.step(cmd_steer, cmd_ax)
+            if j % CHECK_EVERY == CHECK_EVERY - 1:
+                st = sim.state
+                centres, radius = ego_circles(st.x_m, st.y_m, st.psi_rad, veh)
+                for ob in scenario.obstacles:
+                    gap = float(point_polygon_distance(centres, ob.polygon(st.t_s)).min()) - radius
+                    min_clear = min(min_clear, gap)
+                    if gap < 0 and not collision:
+                        collision, events["collision_s"] = True, st.t_s
+                corners = box_corners(np.array([st.x_m, st.y_m]), st.psi_rad, EGO_LENGTH_M, EGO_WIDTH_M)
+                s_here = path.project(st.x_m, st.y_m, theta)
+                offsets = [path.lateral_offset(cx, cy, s_here) for cx, cy in corners]
+                if (max(offsets) > path.left_edge_m or min(offsets) < path.right_edge_m) and not off_road:
+                    off_road, events["off_road_s"] = True, st.t_s
+        st = sim.state
+        if sim.loss_of_control is not None:
+            end_reason, events["loss_of_control_s"] = "loss_of_control", sim.loss_of_control
+            break
+        if collision:
+            end_reason = "collision"
+            break
+        if path.project(st.x_m, st.y_m, theta) >= scenario.goal_s_m:
+            end_reason = "goal"
+            break
+        speed = math.hypot(st.vx_mps, st.vy_mps)
+        stopped_since = (stopped_since if stopped_since is not None else st.t_s) if speed < STOP_SPEED_MPS \
+            else None
+        if stopped_since is not None and st.t_s - stopped_since >= STOP_HOLD_S:
+            end_reason = "stopped"
+            break
+        if progress and (k + 1) % 20 == 0:
+            progress(f"  t = {st.t_s:4.1f} s  v = {speed * 3.6:5.1f} km/h  mode = {plan.selected:8s} "
+                     f"solve = {np.mean(solve_ms[-20:]):6.2f} ms")
+
+    trace = {name: np.array([r[i] for r in rows]) for i, name in enumerate(TRACE_FIELDS)}
+    st = sim.state
+    solve_arr = np.array(solve_ms)
+    success = (not collision and not off_road and end_reason in ("goal", "stopped"))
+    summary = {
+        "scenario": scenario.name, "controller": controller, "backend": backend, "seed": seed,
+        "samples": samples, "horizon": ctl.settings.horizon, "mu": scenario.mu,
+        "ttc_s": scenario.reveal_ttc_s if scenario.reveal == "ttc" else None,
+        "success": bool(success), "collision": bool(collision), "off_road": bool(off_road),
+        "loss_of_control": sim.loss_of_control is not None, "end": end_reason,
+        "min_clearance_m": float(min_clear) if math.isfinite(min_clear) else None,
+        "max_abs_sideslip_deg": float(np.degrees(np.abs(trace["sideslip_rad"]).max())),
+        "max_abs_yaw_rate_radps": float(np.abs(trace["r_radps"]).max()),
+        "max_lateral_accel_mps2": float(np.abs(trace["ay_mps2"]).max()),
+        "final_speed_mps": float(math.hypot(st.vx_mps, st.vy_mps)), "stopped": end_reason == "stopped",
+        "sim_time_s": float(st.t_s),
+        "solve_ms": {"mean": float(solve_arr.mean()), "p50": float(np.percentile(solve_arr, 50)),
+                     "p99": float(np.percentile(solve_arr, 99)), "max": float(solve_arr.max())},
+        "modes_selected": dict(modes_count), "plant": plant, "latency_mode": latency,
+        "wall_time_s": time.perf_counter() - wall0, "events": events,
+        "version": _version(),
+    }
+    return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
+                     events)
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("mmppi")
+    except Exception:  # noqa: BLE001 - running from a source tree without metadata
+        return "unknown"

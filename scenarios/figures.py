@@ -1,0 +1,147 @@
+"""Figures of closed-loop runs (matplotlib, Agg): paper-style snapshots, time plots, comparisons."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from scenarios.catalog import Scenario
+from scenarios.closed_loop import RunResult
+
+MODE_COLOURS = {"prior": "tab:blue", "brake": "tab:red", "accel": "tab:green", "evasive": "tab:orange",
+                "fallback": "k"}
+MODE_ORDER = ("prior", "brake", "accel", "evasive")
+CONTROLLER_COLOURS = {"mmppi": "tab:blue", "mppi": "tab:red", "nlp": "tab:purple"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_road(ax, scenario: Scenario, s_max: float) -> None:
+    path = scenario.path
+    s = np.linspace(0.0, s_max, 400)
+    for off, style in ((path.left_edge_m, "k-"), (path.right_edge_m, "k-")):
+        ax.plot(*path.edge_polyline(s, off), style, lw=1.2)
+    lane = 0.5 * (path.left_edge_m + path.right_edge_m)
+    ax.plot(*path.edge_polyline(s, lane), "k--", lw=0.6, alpha=0.6)
+    for poly in scenario.occluders:
+        ax.fill(poly[:, 0], poly[:, 1], color="0.55", alpha=0.8, lw=0)
+
+
+def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> None:
+    import matplotlib.patches as mp
+
+    for ob in scenario.obstacles:
+        poly = ob.polygon(t_s)
+        ax.fill(poly[:, 0], poly[:, 1], color="tab:gray" if seen else "0.85", alpha=0.9, zorder=3)
+        c = ob.centre(t_s)
+        ax.add_patch(mp.Circle(c, ob.radius_m, fill=False, ls=":", color="k", lw=0.8, zorder=3))
+
+
+def snapshot_steps(result: RunResult) -> list[int]:
+    n = len(result.plans_xy)
+    first = result.reveal_step if result.reveal_step is not None else 0
+    return sorted({first, (first + n - 1) // 2, n - 1})
+
+
+def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
+    """Reveal / middle / end: road, obstacles, executed path, plan and sampled rollouts by mode."""
+    plt = _plt()
+    steps = snapshot_steps(result)
+    tr = result.trace
+    fig, axes = plt.subplots(len(steps), 1, figsize=(12, 2.6 * len(steps)), squeeze=False)
+    x_all = np.concatenate([tr["x_m"], result.plans_xy[:, :, 0].ravel()])
+    x_lo, x_hi = float(np.nanmin(x_all)) - 5, float(np.nanmax(x_all)) + 5
+    for ax, k in zip(axes[:, 0], steps, strict=True):
+        t = tr["t_s"][k]
+        draw_road(ax, scenario, s_max=x_hi + 20)
+        draw_obstacles(ax, scenario, t)
+        for xy, m in zip(result.rollouts_xy[k], result.rollout_modes[k], strict=True):
+            ax.plot(xy[:, 0], xy[:, 1], color=MODE_COLOURS[MODE_ORDER[int(m)]], lw=0.5, alpha=0.35)
+        ax.plot(tr["x_m"][: k + 1], tr["y_m"][: k + 1], "k-", lw=1.8, label="executed")
+        ax.plot(result.plans_xy[k][:, 0], result.plans_xy[k][:, 1], "m-", lw=2.0, label="plan")
+        ax.plot(tr["x_m"][k], tr["y_m"][k], "ko", ms=4)
+        ax.set_title(f"t = {t:.2f} s, v = {tr['vx_mps'][k] * 3.6:.0f} km/h, selected: {result.selected[k]}",
+                     fontsize=9)
+        ax.set_xlim(x_lo, x_hi)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_ylabel("Y [m]")
+    handles = [plt.Line2D([], [], color=c, lw=2) for c in MODE_COLOURS.values()]
+    axes[0, 0].legend(handles, list(MODE_COLOURS), loc="upper left", fontsize=7, ncol=5, title="rollouts")
+    axes[-1, 0].set_xlabel("X [m]")
+    s = result.summary
+    fig.suptitle(f"{s['scenario']} - {s['controller']}: {'success' if s['success'] else 'FAIL'} "
+                 f"({s['end']}), min clearance {s['min_clearance_m']:.2f} m", fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_timeseries(results: list[RunResult], path: Path) -> Path:
+    """Speed, steering, ax, sideslip, yaw rate, friction usage (and mode weights) over time."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    panels = [("vx_mps", 3.6, "speed [km/h]"), ("steer_rad", np.degrees(1.0), "road-wheel steer [deg]"),
+              ("ax_mps2", 1.0, "a_x [m/s^2]"), ("sideslip_rad", np.degrees(1.0), "sideslip [deg]"),
+              ("r_radps", 1.0, "yaw rate [rad/s]"), ("friction_use", 1.0, "max tyre friction use [-]")]
+    for res in results:
+        tr, name = res.trace, res.summary["controller"]
+        colour = CONTROLLER_COLOURS.get(name)
+        for ax, (key, scale, label) in zip(axes.ravel(), panels, strict=True):
+            ax.plot(tr["t_s"], tr[key] * scale, color=colour, label=name)
+            ax.set_ylabel(label)
+        if "reveal_s" in res.events:
+            for ax in axes.ravel():
+                ax.axvline(res.events["reveal_s"], color=colour, ls=":", lw=0.8)
+    axes[2, 1].axhline(1.0, color="k", ls="--", lw=0.8)
+    axes[0, 0].legend(fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"{results[0].summary['scenario']} (dotted: obstacle revealed)", fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Path:
+    """Executed paths of several controllers in one road picture, plus their mode weights."""
+    plt = _plt()
+    fig = plt.figure(figsize=(12, 6.5))
+    ax = fig.add_subplot(2, 1, 1)
+    x_hi = max(float(r.trace["x_m"].max()) for r in results) + 10
+    draw_road(ax, scenario, s_max=x_hi + 20)
+    t_end = max(float(r.trace["t_s"][-1]) for r in results)
+    draw_obstacles(ax, scenario, t_end)
+    for res in results:
+        s = res.summary
+        label = (f"{s['controller']}: {'success' if s['success'] else 'FAIL'} ({s['end']}), clearance "
+                 f"{s['min_clearance_m']:.2f} m, solve {s['solve_ms']['mean']:.1f} ms")
+        ax.plot(res.trace["x_m"], res.trace["y_m"], color=CONTROLLER_COLOURS.get(s["controller"]), lw=2,
+                label=label)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set(xlabel="X [m]", ylabel="Y [m]", title=scenario.name)
+    ax.legend(fontsize=8, loc="upper left")
+    mm = [r for r in results if r.summary["controller"] == "mmppi"]
+    ax2 = fig.add_subplot(2, 1, 2)
+    if mm:
+        tr = mm[0].trace
+        for m in MODE_ORDER:
+            ax2.plot(tr["t_s"], tr[f"w_{m}"], color=MODE_COLOURS[m], label=m)
+        ax2.set(xlabel="t [s]", ylabel="MMPPI mode weight", ylim=(-0.05, 1.05))
+        ax2.legend(fontsize=8, ncol=4)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,102 @@
+"""Runs that write files: one run (`mmppi run`), a side-by-side comparison (`mmppi compare`), the demo.
+
+Each run directory holds `summary.json` (schema in ../shared/DESIGN.md), `trace.npz` (the 20 Hz time
+series of `scenarios.closed_loop.TRACE_FIELDS`, plus the planned positions per step) and figures.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios import catalog
+from scenarios.closed_loop import RunResult, run_closed_loop
+from scenarios.figures import plot_compare, plot_snapshots, plot_timeseries
+
+DEMO_SCENARIOS = ("dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu")
+
+
+def write_run(result: RunResult, scenario: catalog.Scenario, out_dir: Path, figures: bool = True) -> Path:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+    np.savez_compressed(out_dir / "trace.npz", plans_xy=result.plans_xy,
+                        selected=np.array(result.selected), **result.trace)
+    if figures:
+        plot_snapshots(result, scenario, out_dir / "snapshots.png")
+        plot_timeseries([result], out_dir / "timeseries.png")
+    return out_dir
+
+
+def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", seed: int = 0,
+            samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
+            speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
+            out_dir: Path | None = None, verbose: bool = True) -> RunResult:
+    scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
+    say = print if verbose else None
+    if verbose:
+        print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
+    result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say)
+    if verbose:
+        print(_one_line(result.summary))
+    if out_dir is not None:
+        write_run(result, scenario, out_dir)
+        if verbose:
+            print(f"  wrote {out_dir}/summary.json, trace.npz, snapshots.png, timeseries.png")
+    return result
+
+
+def compare(scenario_name: str, controllers: list[str], out_dir: Path, **kwargs: Any) -> list[RunResult]:
+    scenario = catalog.load(scenario_name).with_overrides(kwargs.pop("mu", None), kwargs.pop("ttc_s", None),
+                                                          kwargs.pop("speed_mps", None))
+    results = []
+    for name in controllers:
+        res = run_one(scenario_name, name, out_dir=out_dir / name, mu=scenario.mu,
+                      ttc_s=scenario.reveal_ttc_s, speed_mps=scenario.speed_mps, **kwargs)
+        results.append(res)
+    plot_compare(results, scenario, out_dir / "compare.png")
+    plot_timeseries(results, out_dir / "timeseries.png")
+    print(f"  wrote {out_dir}/compare.png, timeseries.png")
+    return results
+
+
+def _one_line(s: dict[str, Any]) -> str:
+    clear = s["min_clearance_m"]
+    return (f"  -> {'SUCCESS' if s['success'] else 'FAIL'} ({s['end']}), min clearance "
+            f"{'n/a' if clear is None else f'{clear:.2f} m'}, max |beta| {s['max_abs_sideslip_deg']:.1f} deg, "
+            f"final speed {s['final_speed_mps'] * 3.6:.0f} km/h, solve mean {s['solve_ms']['mean']:.2f} ms "
+            f"p99 {s['solve_ms']['p99']:.2f} ms, wall {s['wall_time_s']:.1f} s")
+
+
+def results_table(rows: list[dict[str, Any]]) -> str:
+    head = ("| scenario | controller | success | end | min clearance [m] | max abs sideslip [deg] | "
+            "final speed [km/h] | solve mean / p99 / max [ms] | modes selected |")
+    lines = [head, "|" + "---|" * 9]
+    for s in rows:
+        clear = "n/a" if s["min_clearance_m"] is None else f"{s['min_clearance_m']:.2f}"
+        ms = s["solve_ms"]
+        modes = ", ".join(f"{k} {v}" for k, v in sorted(s["modes_selected"].items()))
+        lines.append(f"| {s['scenario']} | {s['controller']} | {'yes' if s['success'] else 'no'} | {s['end']} "
+                     f"| {clear} | {s['max_abs_sideslip_deg']:.1f} | {s['final_speed_mps'] * 3.6:.0f} | "
+                     f"{ms['mean']:.2f} / {ms['p99']:.2f} / {ms['max']:.2f} | {modes} |")
+    return "\n".join(lines) + "\n"
+
+
+def demo(out_dir: Path, controllers: tuple[str, ...] = ("mmppi", "mppi"), backend: str = "c") -> Path:
+    """MMPPI vs MPPI on the four reference scenarios; writes results/ with a markdown table and figures."""
+    rows = []
+    for name in DEMO_SCENARIOS:
+        results = compare(name, list(controllers), out_dir / name, backend=backend)
+        rows += [r.summary for r in results]
+    table = results_table(rows)
+    text = ("# mmppi demo: closed-loop results\n\n"
+            f"Controllers {', '.join(controllers)} on the {len(DEMO_SCENARIOS)} reference scenarios "
+            f"({backend} backend, K = 2600, T = 50, plant double-track at 1 kHz, controller at 20 Hz, "
+            "lockstep).\n\n" + table + "\nFigures: `<scenario>/compare.png`, `<scenario>/timeseries.png`, "
+            "`<scenario>/<controller>/snapshots.png`.\n")
+    (out_dir / "README.md").write_text(text)
+    print("\n" + table)
+    print(f"wrote {out_dir}/README.md")
+    return out_dir / "README.md"

@@ -1,0 +1,141 @@
+"""The world of a scenario: road, obstacles with true shapes, occluders, and what the ego perceives.
+
+* Obstacles move at constant velocity (optionally starting at `start_s`) and have a true rectangular shape
+  (`length_m` x `width_m`, aligned with `heading_rad`), used for collision checks; the controller sees a
+  circle of `radius_m` (default: the rectangle's circumscribed circle) at the obstacle's centre.
+* Perception latches: an obstacle is perceived from the first moment its reveal condition holds —
+  `ttc`: time to collision TTC = longitudinal gap (ego front bumper to the obstacle's near face, along the
+  ego heading) / closing speed <= `reveal_ttc_s`; `distance`: centre distance <= `reveal_distance_m`;
+  `visible`: the line of sight from the ego sensor (front bumper centre) to any corner of the obstacle is
+  not blocked by an occluder polygon. Perceived velocities are the true ones (constant-velocity
+  prediction is the controller's job).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+EGO_LENGTH_M = 4.508  # body of the default car (CommonRoad vehicle 2)
+EGO_WIDTH_M = 1.610
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    name: str
+    x_m: float
+    y_m: float
+    length_m: float = 1.4
+    width_m: float = 1.4
+    heading_rad: float = 0.0
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    start_s: float = 0.0  # moves from this time on (stands still before)
+    radius_m: float = 0.0  # controller circle; 0 = circumscribed circle of the box
+
+    def __post_init__(self) -> None:
+        for name in ("length_m", "width_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"Obstacle {self.name!r}: {name} = {getattr(self, name)} must be > 0")
+        if self.radius_m <= 0:
+            object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m, self.width_m))
+
+    def centre(self, t_s: float) -> np.ndarray:
+        moving = max(t_s - self.start_s, 0.0)
+        return np.array([self.x_m + self.vx_mps * moving, self.y_m + self.vy_mps * moving])
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        return np.array([self.vx_mps, self.vy_mps]) if t_s >= self.start_s else np.zeros(2)
+
+    def polygon(self, t_s: float) -> np.ndarray:
+        """(4, 2) corners of the true shape at time t."""
+        return box_corners(self.centre(t_s), self.heading_rad, self.length_m, self.width_m)
+
+
+def box_corners(centre: np.ndarray, heading_rad: float, length_m: float, width_m: float) -> np.ndarray:
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    hl, hw = 0.5 * length_m, 0.5 * width_m
+    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    return centre + local @ np.array([[c, s], [-s, c]])
+
+
+def point_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance (n,) from points (n, 2) to a convex polygon (m, 2) (0 inside)."""
+    pts = np.atleast_2d(points)
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("nmk,mk->nm", pts[:, None, :] - a, ab) / np.einsum("mk,mk->m", ab, ab), 0, 1)
+    closest = a + t[..., None] * ab
+    d = np.linalg.norm(pts[:, None, :] - closest, axis=2).min(axis=1)
+    cross = ab[:, 0] * (pts[:, None, 1] - a[:, 1]) - ab[:, 1] * (pts[:, None, 0] - a[:, 0])
+    inside = np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+    return np.where(inside, 0.0, d)
+
+
+def segments_intersect(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether segment p-q crosses segment a-b (proper or touching)."""
+    def orient(u, v, w):
+        return (v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0])
+
+    d1, d2, d3, d4 = orient(a, b, p), orient(a, b, q), orient(p, q, a), orient(p, q, b)
+    return (d1 * d2 <= 0) and (d3 * d4 <= 0)
+
+
+def line_of_sight(eye: np.ndarray, target: np.ndarray, occluders: list[np.ndarray]) -> bool:
+    """True when no occluder polygon edge crosses the segment eye-target."""
+    for poly in occluders:
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+            if segments_intersect(eye, target, a, b):
+                return False
+    return True
+
+
+@dataclass
+class Perception:
+    """Latched perception of the obstacles (module docstring)."""
+
+    obstacles: list[Obstacle]
+    reveal: str = "ttc"  # "ttc" | "distance" | "visible" | "always"
+    reveal_ttc_s: float = 2.0
+    reveal_distance_m: float = 60.0
+    occluders: list[np.ndarray] = field(default_factory=list)
+    seen_at_s: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.reveal not in ("ttc", "distance", "visible", "always"):
+            raise ValueError(f"reveal = {self.reveal!r}: must be ttc, distance, visible or always")
+
+    def _revealed(self, ob: Obstacle, t_s: float, ego_xy: np.ndarray, psi: float, speed: float) -> bool:
+        centre = ob.centre(t_s)
+        if self.reveal == "always":
+            return True
+        if self.reveal == "distance":
+            return float(np.linalg.norm(centre - ego_xy)) <= self.reveal_distance_m
+        heading = np.array([math.cos(psi), math.sin(psi)])
+        front = ego_xy + 0.5 * EGO_LENGTH_M * heading
+        if self.reveal == "visible":
+            return any(line_of_sight(front, c, self.occluders) for c in ob.polygon(t_s))
+        ttc = time_to_collision(front, heading, speed, ob, t_s)
+        return ttc <= self.reveal_ttc_s
+
+    def perceive(self, t_s: float, ego_xy: np.ndarray, psi: float, speed: float) -> np.ndarray:
+        """Rows (n, 5) `(x, y, vx, vy, radius)` of the obstacles perceived at time t (latched)."""
+        rows = []
+        for ob in self.obstacles:
+            if ob.name not in self.seen_at_s and self._revealed(ob, t_s, ego_xy, psi, speed):
+                self.seen_at_s[ob.name] = t_s
+            if ob.name in self.seen_at_s:
+                rows.append([*ob.centre(t_s), *ob.velocity(t_s), ob.radius_m])
+        return np.array(rows, dtype=float).reshape(-1, 5)
+
+
+def time_to_collision(front: np.ndarray, heading: np.ndarray, speed: float, ob: Obstacle, t_s: float) -> float:
+    """Longitudinal gap from the ego front bumper to the obstacle's near face over the closing speed [s]."""
+    corners = ob.polygon(t_s)
+    gap = float(np.min((corners - front) @ heading))
+    closing = speed - float(ob.velocity(t_s) @ heading)
+    if gap <= 0:
+        return 0.0
+    return gap / closing if closing > 1e-6 else math.inf
