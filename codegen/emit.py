@@ -60,8 +60,14 @@ class Signature:
     outputs: tuple[IO, ...]
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "inputs": [asdict(i) for i in self.inputs],
-                "outputs": [asdict(o) for o in self.outputs]}  # fmt: skip
+        def io(x: IO) -> dict[str, Any]:
+            return {**asdict(x), "dense": list(x.dense)}
+
+        return {
+            "name": self.name,
+            "inputs": [io(i) for i in self.inputs],
+            "outputs": [io(o) for o in self.outputs],
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Signature:
@@ -142,7 +148,9 @@ def emit_function(fn: Any, name: str, style: Style) -> str:
         else:
             op_name = names.get(op, f"<unknown op code {op}>")
             if op_name not in OPS:
-                hint = " (a call to another Function: inline it or build the step as SX)" if op_name == "CALL" else ""
+                hint = ""
+                if op_name == "CALL":
+                    hint = " (a call to another Function: inline it or build the step as SX)"
                 raise UnsupportedOpError(f"{fn.name()}: unsupported CasADi operation OP_{op_name}{hint}")
             arity, template = OPS[op_name]
             body.append(f"w{res[0]} = {template(style, [f'w{a}' for a in args[:arity]])};")
@@ -158,14 +166,18 @@ def emit_function(fn: Any, name: str, style: Style) -> str:
 
     params = [f"const {t}* in{i}, const int s_in{i}" for i in range(len(sig.inputs))]
     params += [f"{t}* out{i}, const int s_out{i}" for i in range(len(sig.outputs))]
-    qual = "static inline __attribute__((always_inline))" if style.dialect == "c" else "__device__ __forceinline__"
+    qual = "__device__ __forceinline__"
+    if style.dialect == "c":
+        qual = "static inline __attribute__((always_inline))"
     decls = []
     if fn.sz_w():
         decls.append(f"{t} " + ", ".join(f"w{j}" for j in range(fn.sz_w())) + ";")
     if out_var:
         decls.append(f"{t} " + ", ".join(out_var.values()) + ";")
-    lines = [f"/* {sig.name}: {fn.n_instructions()} instructions, {fn.sz_w()} work registers */",
-             f"{qual} void {name}({', '.join(params)}) {{"]  # fmt: skip
+    lines = [
+        f"/* {sig.name}: {fn.n_instructions()} instructions, {fn.sz_w()} work registers */",
+        f"{qual} void {name}({', '.join(params)}) {{",
+    ]
     lines += ["  " + s for s in decls + body + writes]
     lines.append("}")
     return "\n".join(lines) + "\n"

@@ -5,16 +5,21 @@ needs no CasADi import and the table stays correct if CasADi renumbers its ops.
 
 Semantics follow CasADi's own numeric evaluation except where noted:
 
+- ``EXP`` in the C dialect flushes results below exp(-87) (float32) or exp(-708) (float64) to 0 (see
+  ``_exp``): it keeps the vectorized exp off its slow scalar path.
 - ``FMIN``/``FMAX`` are compare-and-select that *propagate* NaN (``fmin(NaN, 1)`` is NaN here, 1 in C
   and CasADi). Two reasons: C ``fmin``'s NaN rule blocks gcc's if-conversion (so the sample loop would not
   vectorize), and a controller must never silently clamp a NaN state into a valid-looking number.
 - Comparisons and logic return exactly 0 or 1 in the working precision; ``AND``/``OR`` do not short-circuit
   (both sides are already computed registers, and branch-free code vectorizes).
+- In the C dialect every select (comparisons, ``IF_ELSE_ZERO``, ``FMIN``/``FMAX``, ``SIGN``) is a bit-mask
+  helper rather than ``?:`` — same values, but gcc can vectorize it (see ``_sel``).
 """
 
 from __future__ import annotations
 
 import math
+import string
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,17 +30,59 @@ DTYPES = ("float64", "float32")
 #: version of the same name; the C dialect declares the float32/float64 ones SIMD-callable when glibc's
 #: libmvec has a vector variant (see ``LIBMVEC``).
 LIBM = (
-    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh", "acosh", "atanh",
-    "exp", "log", "sqrt", "pow", "fabs", "floor", "ceil", "fmod", "remainder", "copysign", "erf", "log1p",
-    "expm1", "hypot",
-)  # fmt: skip
+    "sin",
+    "cos",
+    "tan",
+    "asin",
+    "acos",
+    "atan",
+    "atan2",
+    "sinh",
+    "cosh",
+    "tanh",
+    "asinh",
+    "acosh",
+    "atanh",
+    "exp",
+    "log",
+    "sqrt",
+    "pow",
+    "fabs",
+    "floor",
+    "ceil",
+    "fmod",
+    "remainder",
+    "copysign",
+    "erf",
+    "log1p",
+    "expm1",
+    "hypot",
+)
 
 #: Functions glibc 2.35+ libmvec vectorizes (x86-64), both precisions. fmod and remainder are missing, so a
 #: function using them still compiles and runs correctly, only the sample loop stays scalar.
 LIBMVEC = (
-    "sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh", "acosh", "atanh",
-    "exp", "log", "pow", "erf", "log1p", "expm1", "hypot",
-)  # fmt: skip
+    "sin",
+    "cos",
+    "tan",
+    "asin",
+    "acos",
+    "atan",
+    "atan2",
+    "sinh",
+    "cosh",
+    "tanh",
+    "asinh",
+    "acosh",
+    "atanh",
+    "exp",
+    "log",
+    "pow",
+    "erf",
+    "log1p",
+    "expm1",
+    "hypot",
+)
 
 #: Arity of each supported libm function (for the C declarations).
 LIBM_ARITY = {name: 2 for name in ("atan2", "pow", "fmod", "remainder", "copysign", "hypot")}
@@ -105,18 +152,63 @@ def _call(name: str) -> Template:
     return lambda s, a: f"{s.fn(name)}({', '.join(a)})"
 
 
+# In the C dialect every select is a bit-mask helper (mmppi_keep/mmppi_sel, see KEEP_C), never `?:`. A `?:`
+# is a branch until gcc's if-conversion, which runs after its loop-invariant motion: a select whose
+# condition depends only on parameters then stays inside the sample loop, and gcc 12 cannot vectorize a
+# select on a loop-invariant condition; worse, gcc sinks a value used by one side only (libm calls included)
+# into the branch, and a call in a branch stops if-conversion. Masks are plain arithmetic: invariant ones
+# are hoisted, nothing is sunk, and they are exact for every value, inf and NaN included.
+
+
+def _sel(s: Style, cond: str, a: str, b: str) -> str:
+    if s.dialect == "cuda":
+        return f"(({cond}) ? {a} : {b})"
+    return f"mmppi_sel_{s.dtype[5:]}({cond}, {a}, {b})"
+
+
+def _keep(s: Style, cond: str, x: str) -> str:
+    if s.dialect == "cuda":
+        return f"(({cond}) ? {x} : {s.lit(0.0)})"
+    return f"mmppi_keep_{s.dtype[5:]}({cond}, {x})"
+
+
 def _bool(expr: str) -> Template:
-    return lambda s, a: f"(({expr.format(*a)}) ? {s.lit(1.0)} : {s.lit(0.0)})"
+    return lambda s, a: _keep(s, expr.format(*a), s.lit(1.0))
 
 
 def _min(s: Style, a: list[str]) -> str:
     x, y = a
-    return f"(({x} < {y} || {x} != {x}) ? {x} : {y})"
+    return _sel(s, f"({x} < {y}) | ({x} != {x})", x, y)
 
 
 def _max(s: Style, a: list[str]) -> str:
     x, y = a
-    return f"(({x} > {y} || {x} != {x}) ? {x} : {y})"
+    return _sel(s, f"({x} > {y}) | ({x} != {x})", x, y)
+
+
+def _sign(s: Style, a: list[str]) -> str:
+    x = a[0]
+    return _sel(s, f"{x} < 0", s.lit(-1.0), _sel(s, f"{x} > 0", s.lit(1.0), x))
+
+
+def _if_else_zero(s: Style, a: list[str]) -> str:
+    return _keep(s, f"{a[0]} != 0", a[1])
+
+
+def _exp(s: Style, a: list[str]) -> str:
+    if s.dialect != "c":
+        return f"{s.fn('exp')}({a[0]})"
+    # libmvec's vector exp hands every lane outside its fast range (|x| > ~87.3 in float32, ~708.4 in
+    # float64) to the scalar libm exp, an order of magnitude slower per lane, and exp of a very negative
+    # number is common (penalties like exp(-d^2)). So exp(x) for x below `lo` is taken as 0: exact where
+    # the true result underflows to 0, and otherwise an absolute error below exp(lo) (1.7e-38 in float32,
+    # 3.3e-308 in float64) — subnormal results are flushed, like a GPU's fast path would. NaN still gives
+    # NaN. Only the low side is guarded: overflow is rare.
+    lo = s.lit(-87.0 if s.single else -708.0)
+    x = a[0]
+    # The argument test is `>=`, not the negation of `<`: gcc would otherwise thread the outer test into the
+    # argument and drop the guard. `0 * x` keeps a NaN a NaN.
+    return _keep(s, f"!({x} < {lo})", f"{s.fn('exp')}({_sel(s, f'{x} >= {lo}', x, f'{s.lit(0.0)} * {x}')})")
 
 
 #: Supported CasADi op name (without ``OP_``) → (arity, template). CONST/INPUT/OUTPUT are handled by the
@@ -136,14 +228,14 @@ OPS: dict[str, tuple[int, Template]] = {
     "EQ": (2, _bool("{0} == {1}")),
     "NE": (2, _bool("{0} != {1}")),
     "NOT": (1, _bool("{0} == 0")),
-    # Non-short-circuit on purpose: both operands are plain registers, `&` keeps the code branch-free.
+    # `&`/`|`, not `&&`/`||`: both operands are plain registers, and no short-circuit branch is needed.
     "AND": (2, _bool("({0} != 0) & ({1} != 0)")),
     "OR": (2, _bool("({0} != 0) | ({1} != 0)")),
-    "IF_ELSE_ZERO": (2, lambda s, a: f"(({a[0]} != 0) ? {a[1]} : {s.lit(0.0)})"),
+    "IF_ELSE_ZERO": (2, _if_else_zero),
     "FMIN": (2, _min),
     "FMAX": (2, _max),
     # C has no sign(); CasADi's is -1/0/1 and passes NaN (and the sign of zero) through.
-    "SIGN": (1, lambda s, a: f"(({a[0]} < 0) ? {s.lit(-1.0)} : (({a[0]} > 0) ? {s.lit(1.0)} : {a[0]}))"),
+    "SIGN": (1, _sign),
     "FABS": (1, _call("fabs")),
     "COPYSIGN": (2, _call("copysign")),
     "FLOOR": (1, _call("floor")),
@@ -152,7 +244,7 @@ OPS: dict[str, tuple[int, Template]] = {
     "REMAINDER": (2, _call("remainder")),
     "POW": (2, _call("pow")),
     "CONSTPOW": (2, _call("pow")),
-    "EXP": (1, _call("exp")),
+    "EXP": (1, _exp),
     "LOG": (1, _call("log")),
     "SQRT": (1, _call("sqrt")),
     "SIN": (1, _call("sin")),
@@ -179,60 +271,75 @@ OPS: dict[str, tuple[int, Template]] = {
 #: approximation (M. Giles, "Approximating the erfinv function", GPU Computing Gems, 2011), then Newton
 #: steps on erf (two in double, one in float) to full working precision, as CasADi's own erfinv does.
 #: Both branches are computed and selected so the function stays branch-free and vectorizes.
-ERFINV_C = """
-static inline __attribute__((always_inline)) T_ mmppi_erfinvSFX_(T_ x) {
-  T_ w = -LOG_((L_(1.0) - x) * (L_(1.0) + x));
-  T_ wa = w - L_(2.5);
-  T_ pa = L_(2.81022636e-08);
-  pa = L_(3.43273939e-07) + pa * wa;  pa = L_(-3.5233877e-06) + pa * wa;
-  pa = L_(-4.39150654e-06) + pa * wa; pa = L_(0.00021858087) + pa * wa;
-  pa = L_(-0.00125372503) + pa * wa;  pa = L_(-0.00417768164) + pa * wa;
-  pa = L_(0.246640727) + pa * wa;     pa = L_(1.50140941) + pa * wa;
-  T_ wb = SQRT_(w) - L_(3.0);
-  T_ pb = L_(-0.000200214257);
-  pb = L_(0.000100950558) + pb * wb;  pb = L_(0.00134934322) + pb * wb;
-  pb = L_(-0.00367342844) + pb * wb;  pb = L_(0.00573950773) + pb * wb;
-  pb = L_(-0.0076224613) + pb * wb;   pb = L_(0.00943887047) + pb * wb;
-  pb = L_(1.00167406) + pb * wb;      pb = L_(2.83297682) + pb * wb;
-  T_ y = ((w < L_(5.0)) ? pa : pb) * x;
-  for (int i = 0; i < NEWTON_; i++)
-    y = y - (ERF_(y) - x) / (L_(1.1283791670955126) * EXP_(-y * y));
-  T_ ax = FABS_(x);
-  /* |x| == 1 gives +-inf, |x| > 1 and NaN give NaN, like CasADi. */
-  return (ax < L_(1.0)) ? y : ((ax == L_(1.0)) ? COPYSIGN_(INFINITY, x) : NAN);
+ERFINV_C = string.Template("""
+static inline __attribute__((always_inline)) $T mmppi_erfinv$SFX($T x) {
+  $T w = -$LOG((($T)1 - x) * (($T)1 + x));
+  $T wa = w - ($T)2.5;
+  $T pa = ($T)2.81022636e-08;
+  pa = ($T)3.43273939e-07 + pa * wa;  pa = ($T)-3.5233877e-06 + pa * wa;
+  pa = ($T)-4.39150654e-06 + pa * wa; pa = ($T)0.00021858087 + pa * wa;
+  pa = ($T)-0.00125372503 + pa * wa;  pa = ($T)-0.00417768164 + pa * wa;
+  pa = ($T)0.246640727 + pa * wa;     pa = ($T)1.50140941 + pa * wa;
+  $T wb = $SQRT(w) - ($T)3;
+  $T pb = ($T)-0.000200214257;
+  pb = ($T)0.000100950558 + pb * wb;  pb = ($T)0.00134934322 + pb * wb;
+  pb = ($T)-0.00367342844 + pb * wb;  pb = ($T)0.00573950773 + pb * wb;
+  pb = ($T)-0.0076224613 + pb * wb;   pb = ($T)0.00943887047 + pb * wb;
+  pb = ($T)1.00167406 + pb * wb;      pb = ($T)2.83297682 + pb * wb;
+  $T y = mmppi_sel_$BITS(w < ($T)5, pa, pb) * x;
+  for (int i = 0; i < $NEWTON; i++)
+    y = y - ($ERF(y) - x) / (($T)1.1283791670955126 * $EXP(-y * y));
+  $T ax = $FABS(x);
+  /* |x| == 1 gives +-inf, |x| > 1 and NaN give NaN, like CasADi. Masks, not `?:`, keep the erf/exp calls
+     out of a branch (see codegen.ops). */
+  $T edge = (ax == ($T)1) ? $COPYSIGN(($T)INFINITY, x) : ($T)NAN;
+  return mmppi_keep_$BITS(ax < ($T)1, y) + mmppi_keep_$BITS(!(ax < ($T)1), edge);
 }
-"""
+""")
 
 
 def erfinv_helper(style: Style) -> str:
-    """C source of the ``mmppi_erfinv[f]`` helper for ``style`` (C dialect only)."""
-    single = style.single
-    text = ERFINV_C
-    for key, value in {
-        "T_": style.ctype,
-        "SFX_": "f" if single else "",
-        "NEWTON_": "1" if single else "2",
-        "LOG_": style.fn("log"),
-        "SQRT_": style.fn("sqrt"),
-        "ERF_": style.fn("erf"),
-        "EXP_": style.fn("exp"),
-        "FABS_": style.fn("fabs"),
-        "COPYSIGN_": style.fn("copysign"),
-    }.items():
-        text = text.replace(key, value)
-    # L_(v) → literal of the working precision.
-    return text.replace("L_(", "(" + style.ctype + ")(") if not single else _f_literals(text)
+    """C source of the ``mmppi_erfinv[f]`` helper for ``style`` (C dialect only).
+
+    Literals are written as casts of double literals, ``(float)2.5``: gcc folds them to float constants,
+    so no arithmetic is done in double.
+    """
+    return ERFINV_C.substitute(
+        T=style.ctype, SFX="f" if style.single else "", BITS=style.dtype[5:],
+        NEWTON="1" if style.single else "2",
+        LOG=style.fn("log"), SQRT=style.fn("sqrt"), ERF=style.fn("erf"), EXP=style.fn("exp"),
+        FABS=style.fn("fabs"), COPYSIGN=style.fn("copysign"),
+    )  # fmt: skip
 
 
-def _f_literals(text: str) -> str:
-    """Rewrite ``L_(1.5)`` markers into ``1.5f`` literals."""
-    out, i = [], 0
-    while (j := text.find("L_(", i)) >= 0:
-        k = text.index(")", j)
-        out.append(text[i:j] + "(" + text[j + 3 : k] + "f)")
-        i = k + 1
-    out.append(text[i:])
-    return "".join(out)
+KEEP_C = string.Template("""
+/* Branch-free selects on the bit patterns (see codegen.ops: why not `?:`). keep ? x : +0 */
+static inline __attribute__((always_inline)) $T mmppi_keep_$BITS(int keep, $T x) {
+  $U bits;
+  memcpy(&bits, &x, sizeof bits);
+  bits &= ($U)0 - ($U)(keep != 0);
+  memcpy(&x, &bits, sizeof bits);
+  return x;
+}
+/* c ? a : b */
+static inline __attribute__((always_inline)) $T mmppi_sel_$BITS(int c, $T a, $T b) {
+  $U ba, bb, m = ($U)0 - ($U)(c != 0);
+  memcpy(&ba, &a, sizeof ba);
+  memcpy(&bb, &b, sizeof bb);
+  ba = (ba & m) | (bb & ~m);
+  memcpy(&a, &ba, sizeof ba);
+  return a;
+}
+""")
+
+
+def c_helpers(style: Style) -> str:
+    """C helpers every C-dialect body may use (``mmppi_keep_32/64``, ``mmppi_sel_32/64``).
+
+    They need string.h and stdint.h.
+    """
+    return KEEP_C.substitute(T=style.ctype, BITS=style.dtype[5:],
+                             U="uint32_t" if style.single else "uint64_t")  # fmt: skip
 
 
 def simd_declarations(style: Style) -> str:

@@ -91,10 +91,11 @@ def shifted(u_prev: np.ndarray) -> np.ndarray:
 
 def jerk_to(ax0_mps2: float, target_mps2: float, steps: int, dt_s: float, max_jerk: float) -> np.ndarray:
     """(T,) jerk taking ax from ax0 to target as fast as |jerk| <= max_jerk allows, then holding it."""
-    jerk, ax = np.zeros(steps), ax0_mps2
-    for k in range(steps):
-        jerk[k] = np.clip((target_mps2 - ax) / dt_s, -max_jerk, max_jerk)
-        ax += jerk[k] * dt_s
+    jerk, ax = np.zeros(steps), float(ax0_mps2)
+    for k in range(steps):  # plain floats: this runs every control step, numpy scalars cost ~10x more
+        j = min(max((target_mps2 - ax) / dt_s, -max_jerk), max_jerk)
+        jerk[k] = j
+        ax += j * dt_s
     return jerk
 
 
@@ -111,12 +112,28 @@ def _axle_limit(share: float, load_arm_m: float, transfer_sign: float, veh: Vehi
 def braking_limit_mps2(veh: VehicleParams, lim: Limits) -> float:
     """Strongest deceleration (negative) within the actuator limit and both axles' friction margin.
 
-    With the fixed brake split b, axle i carries F_x,i = b_i m |a| and may use s mu F_z,i, where braking
-    moves load forward: F_zf = m (g l_r + |a| h) / L, F_zr = m (g l_f - |a| h) / L. Solved per axle.
+    Axle i carries F_x,i = b_i m |a| (b_i from the brake split and EBD blend, as in `model.tyre`) and may
+    use s mu F_z,i, where braking moves load forward: F_zf = m (g l_r + |a| h) / L,
+    F_zr = m (g l_f - |a| h) / L. Solved by bisection on |a|; with ideal EBD it is s mu g.
     """
-    front = _axle_limit(veh.brake_split_front, veh.lr_m, +1.0, veh, lim)
-    rear = _axle_limit(1.0 - veh.brake_split_front, veh.lf_m, -1.0, veh, lim)
-    return -min(-lim.min_accel_mps2, front, rear)
+    best, lo, hi = 0.0, 0.0, -lim.min_accel_mps2
+    if _braking_within_friction(hi, veh, lim):
+        return -hi
+    for _ in range(40):  # bisection on the deceleration magnitude (the axle conditions are monotone)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _braking_within_friction(mid, veh, lim) else (lo, mid)
+        best = lo
+    return -best
+
+
+def _braking_within_friction(decel: float, veh: VehicleParams, lim: Limits) -> bool:
+    """Both axles within s mu F_z when braking at `decel` [m/s^2] (same split rule as `model.tyre`)."""
+    L, h, m = veh.wheelbase_m, veh.cog_height_m, veh.mass_kg
+    fz_f = m * (GRAVITY_MPS2 * veh.lr_m + decel * h) / L
+    fz_r = max(m * (GRAVITY_MPS2 * veh.lf_m - decel * h) / L, 1e-9)
+    share = (1 - veh.brake_ebd) * veh.brake_split_front + veh.brake_ebd * fz_f / (fz_f + fz_r)
+    s_mu = lim.friction_safety * veh.mu
+    return share * m * decel <= s_mu * fz_f and (1 - share) * m * decel <= s_mu * fz_r
 
 
 def acceleration_limit_mps2(veh: VehicleParams, lim: Limits) -> float:
@@ -196,14 +213,18 @@ def evasive_mode(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: 
                           - veh.lf_m / veh.cornering_stiffness_rear_npr) / L
     v, ax, delta = max(float(x[State.VX]), 1.0), float(x[State.AX]), float(x[State.DELTA])
     sign = math.copysign(1.0, swerve.lateral_shift_m)
-    for k in range(steps):
+    jerk = u[:, Input.JERK].tolist()
+    d_max, rate_max = lim.max_steer_rad, lim.max_steer_rate_radps
+    rates = []
+    for k in range(steps):  # plain floats (runs every control step)
         t_next = (k + 1) * dt_s
         ay = (sign * swerve.lateral_accel_mps2 * math.sin(2 * math.pi * t_next / swerve.duration_s)
               if t_next < swerve.duration_s else 0.0)
-        ax += u[k, Input.JERK] * dt_s
+        ax += jerk[k] * dt_s
         v = max(v + ax * dt_s, 1.0)
-        target = float(np.clip((L + k_us * v**2) * ay / v**2, -lim.max_steer_rad, lim.max_steer_rad))
-        u[k, Input.DELTA_RATE] = np.clip((target - delta) / dt_s, -lim.max_steer_rate_radps,
-                                         lim.max_steer_rate_radps)
-        delta += u[k, Input.DELTA_RATE] * dt_s
+        target = min(max((L + k_us * v * v) * ay / (v * v), -d_max), d_max)
+        rate = min(max((target - delta) / dt_s, -rate_max), rate_max)
+        rates.append(rate)
+        delta += rate * dt_s
+    u[:, Input.DELTA_RATE] = rates
     return u, swerve

@@ -19,6 +19,7 @@ They load from and save to TOML (`load_toml`, `save_toml`), one table per class.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, fields
@@ -28,6 +29,11 @@ from typing import Any, TypeVar
 GRAVITY_MPS2 = 9.81
 
 T = TypeVar("T", bound="_Params")
+
+
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
 
 
 class _Params:
@@ -52,7 +58,7 @@ class _Params:
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))  # type: ignore[arg-type]
+        return _field_names(cls)
 
     def values(self) -> tuple[float, ...]:
         """Field values in declaration order (the order of the flat parameter vector)."""
@@ -110,11 +116,12 @@ class VehicleParams(_Params):
     # cd 0.29, frontal area ~2.2 m^2, manufacturer data).
     drag_coeff_kgpm: float = 0.39
     drive_split_front: float = 0.0  # [CR] T_se = 0: rear-wheel drive
-    # Front share of the braking force. The ideal (load-proportional) share at 0.92 g is
-    # (lr + 0.92 h) / L = 0.757 for this CoG; [CR]'s T_sb = 0.66 would lock the rear axle first above
-    # ~0.77 g (and spin the car). Real brake systems bias to the front (EBD); 0.75 keeps both axles below
-    # 0.95 mu F_z at full braking on mu = 1 and the front axle saturating first on low mu (stable).
+    # Braking force split. A fixed front share b, blended with the load-proportional share
+    # F_zf / (F_zf + F_zr) by `brake_ebd` (electronic brake-force distribution: 1 = ideal, both axles
+    # reach their friction limit together, as ABS/EBD brake systems approximately achieve). The fixed
+    # part: [CR]'s T_sb = 0.66 would lock the rear axle first above ~0.77 g; 0.75 is front-biased.
     brake_split_front: float = 0.75
+    brake_ebd: float = 1.0
     # Ego collision shape: two circles covering the l x w = 4.508 m x 1.610 m body ([CR]); centres at
     # +-l/4 from the body centre (taken at the CoG), radius sqrt((l/4)^2 + (w/2)^2).
     ego_radius_m: float = 1.385
@@ -132,7 +139,7 @@ class VehicleParams(_Params):
         for name in ("lf_m", "lr_m", "cog_height_m", "drag_coeff_kgpm"):
             self._require(getattr(self, name) >= 0, name, ">= 0")
         self._require(self.lf_m + self.lr_m > 0, "lf_m", "such that lf_m + lr_m > 0")
-        for name in ("drive_split_front", "brake_split_front"):
+        for name in ("drive_split_front", "brake_split_front", "brake_ebd"):
             self._require(0 <= getattr(self, name) <= 1, name, "in [0, 1]")
         self._require(self.mu <= 3.0, "mu", "<= 3 (a road friction coefficient)")
         self._require(self.ego_offset_front_m >= self.ego_offset_rear_m, "ego_offset_front_m",

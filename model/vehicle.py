@@ -112,7 +112,7 @@ def tyre_state(x: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) 
     alpha_f = ca.atan((vy + veh.lf_m * r) / vxs) - delta
     alpha_r = ca.atan((vy - veh.lr_m * r) / vxs)
     loads = normal_loads(ax, veh)
-    fxf, fxr = longitudinal_forces(ax, vx, veh)
+    fxf, fxr = longitudinal_forces(ax, vx, veh, loads)
     fyf = fiala_lateral_force(alpha_f, veh.cornering_stiffness_front_npr,
                               max_lateral_force(veh.mu, loads.front_n, fxf))
     fyr = fiala_lateral_force(alpha_r, veh.cornering_stiffness_rear_npr,

@@ -143,9 +143,18 @@ def test_bad_state_shape_is_an_error():
         MultiModalMPPI(SETTINGS).step(np.zeros(5))
 
 
-@pytest.mark.parametrize("field, value", [("samples", 0), ("temperature", -1.0), ("backend", "fpga"),
-                                          ("mode_split", (0.0, 1, 1, 1)), ("dtype", "float16"),
-                                          ("sampler", "halton"), ("dt_s", float("nan"))])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("samples", 0),
+        ("temperature", -1.0),
+        ("backend", "fpga"),
+        ("mode_split", (0.0, 1, 1, 1)),
+        ("dtype", "float16"),
+        ("sampler", "halton"),
+        ("dt_s", float("nan")),
+    ],
+)
 def test_settings_validation_names_field(field, value):
     with pytest.raises(ValueError, match=field):
         ControllerSettings(**{field: value})

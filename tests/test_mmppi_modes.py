@@ -30,12 +30,14 @@ def ego(vx=20.0, **kw):
 
 def test_tcpa_head_on_crossing_receding_static():
     x = ego(20.0)
-    obs = np.array([
-        [100.0, 0.0, -20.0, 0.0, 1.0],  # head-on: closing at 40 m/s -> 2.5 s, dcpa 0
-        [40.0, -20.0, 0.0, 10.0, 1.0],  # crossing: both reach (40, 0) at t = 2 s
-        [-30.0, 0.0, -5.0, 0.0, 1.0],  # behind and receding -> 0
-        [60.0, 3.0, 0.0, 0.0, 1.0],  # static, 3 m beside the lane: t = 3 s, dcpa 3
-    ])
+    obs = np.array(
+        [
+            [100.0, 0.0, -20.0, 0.0, 1.0],  # head-on: closing at 40 m/s -> 2.5 s, dcpa 0
+            [40.0, -20.0, 0.0, 10.0, 1.0],  # crossing: both reach (40, 0) at t = 2 s
+            [-30.0, 0.0, -5.0, 0.0, 1.0],  # behind and receding -> 0
+            [60.0, 3.0, 0.0, 0.0, 1.0],  # static, 3 m beside the lane: t = 3 s, dcpa 3
+        ]
+    )
     t, d = tcpa_dcpa(x, obs)
     np.testing.assert_allclose(t, [2.5, 2.0, 0.0, 3.0], atol=1e-12)
     np.testing.assert_allclose(d, [0.0, 0.0, 30.0, 3.0], atol=1e-12)

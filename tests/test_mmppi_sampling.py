@@ -60,7 +60,7 @@ def test_gaussian_hash_sampler_is_reproducible_and_independent():
     b = GaussianSampler(50, SIGMA, "c", seed=3)
     x1, x2 = a.sample([800]).copy(), b.sample([800])
     np.testing.assert_array_equal(x1, x2)
-    z = (x1.reshape(100, 800) / np.tile(SIGMA, 50)[:, None])
+    z = x1.reshape(100, 800) / np.tile(SIGMA, 50)[:, None]
     corr = np.corrcoef(z[:10])
     assert np.abs(corr - np.eye(10)).max() < 0.15
     assert not np.allclose(a.sample([800]), x1)  # next call, new numbers

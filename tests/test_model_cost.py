@@ -62,8 +62,11 @@ def test_friction_indicator_counts_axles():
 
 
 def test_quadratic_terms_monotone():
-    for term, field, values in [("contour", "y", [0.0, 0.5, 1.0, 2.0]), ("lag", "x", [0.0, 1.0, 3.0]),
-                                ("velocity", "vx", [20.0, 21.0, 25.0, 40.0])]:
+    for term, field, values in [
+        ("contour", "y", [0.0, 0.5, 1.0, 2.0]),
+        ("lag", "x", [0.0, 1.0, 3.0]),
+        ("velocity", "vx", [20.0, 21.0, 25.0, 40.0]),
+    ]:
         vals = [terms(state(**{field: v}))[term] for v in values]
         assert vals[0] == pytest.approx(0.0, abs=1e-12) and np.all(np.diff(vals) > 0), (term, vals)
     # log-cosh is ~quadratic near zero, ~linear far away, and finite for huge errors

@@ -16,17 +16,20 @@ def test_defaults_are_valid_and_sourced_numbers():
     assert Limits().friction_safety == 0.95
 
 
-@pytest.mark.parametrize("cls, field, value", [
-    (VehicleParams, "mass_kg", -1.0),
-    (VehicleParams, "mu", 0.0),
-    (VehicleParams, "lf_m", -0.1),
-    (VehicleParams, "brake_split_front", 1.5),
-    (VehicleParams, "mass_kg", float("nan")),
-    (Limits, "min_accel_mps2", 5.0),
-    (Limits, "max_steer_rad", 0.0),
-    (Limits, "friction_safety", 1.2),
-    (CostWeights, "obstacle", -3.0),
-])
+@pytest.mark.parametrize(
+    "cls, field, value",
+    [
+        (VehicleParams, "mass_kg", -1.0),
+        (VehicleParams, "mu", 0.0),
+        (VehicleParams, "lf_m", -0.1),
+        (VehicleParams, "brake_split_front", 1.5),
+        (VehicleParams, "mass_kg", float("nan")),
+        (Limits, "min_accel_mps2", 5.0),
+        (Limits, "max_steer_rad", 0.0),
+        (Limits, "friction_safety", 1.2),
+        (CostWeights, "obstacle", -3.0),
+    ],
+)
 def test_invalid_values_name_field_and_value(cls, field, value):
     with pytest.raises(ValueError, match=field) as err:
         cls(**{field: value})

@@ -37,8 +37,11 @@ def test_linear_steady_cornering_yaw_rate(c_rear):
     xs = _simulate(_state(vx=20.0, delta=delta), veh, seconds=4.0)
     x_end = xs[-1]
     v, L = x_end[State.VX], veh.wheelbase_m
-    k_us = veh.mass_kg * (veh.lr_m / veh.cornering_stiffness_front_npr
-                          - veh.lf_m / veh.cornering_stiffness_rear_npr) / L
+    k_us = (
+        veh.mass_kg
+        * (veh.lr_m / veh.cornering_stiffness_front_npr - veh.lf_m / veh.cornering_stiffness_rear_npr)
+        / L
+    )
     r_expected = v * delta / (L + k_us * v**2)
     assert abs(xs[-1, State.R] - xs[-50, State.R]) < 1e-4 * abs(r_expected)  # steady
     assert x_end[State.R] == pytest.approx(r_expected, rel=0.02)
@@ -108,9 +111,16 @@ _p = _step.default_p(obstacles=[[30.0, 0.5, -5.0, 0.0, 1.0], [60.0, 3.0, 0.0, 1.
 @settings(max_examples=300, deadline=None)
 @given(
     st.lists(st.floats(-50, 50), min_size=2, max_size=2),  # X, Y
-    st.floats(-7, 7), st.floats(-5, 60), st.floats(-15, 15), st.floats(-3, 3),  # psi vx vy r
-    st.floats(0, 500), st.floats(-1.2, 1.2), st.floats(-15, 8),  # theta delta ax
-    st.floats(-5, 5), st.floats(-60, 60), st.integers(0, 49),  # inputs, step index
+    st.floats(-7, 7),
+    st.floats(-5, 60),
+    st.floats(-15, 15),
+    st.floats(-3, 3),  # psi vx vy r
+    st.floats(0, 500),
+    st.floats(-1.2, 1.2),
+    st.floats(-15, 8),  # theta delta ax
+    st.floats(-5, 5),
+    st.floats(-60, 60),
+    st.integers(0, 49),  # inputs, step index
 )
 def test_random_states_never_nan(xy, psi, vx, vy, r, theta, delta, ax, ddelta, jerk, k):
     x = np.array([xy[0], xy[1], psi, vx, vy, r, theta, delta, ax])

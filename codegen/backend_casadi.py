@@ -1,0 +1,174 @@
+"""``casadi`` backend: CasADi's own evaluation — the reference, and the fallback when there is no compiler.
+
+Map: ``fn.map(N)``. Rollout: a single-sample CasADi Function built by looping ``step`` over T symbolically,
+
+    rollout(x0[nx], U[nu x T], p[np], u_lo[nu], u_hi[nu]) -> (cost[1], U_used[nu x T], X[nx x T])
+
+(``U`` = u_mean[group] + eps before clipping; ``X[:, t]`` is the state after step t), then ``.map(K)``. The
+clip is compare-and-select like the compiled kernels, so a NaN input propagates the same way (a NaN bound
+is applied to ``U`` before the call: CasADi would simplify a symbolic ``lo != lo`` away). CasADi
+always computes in float64; ``dtype="float32"`` only casts the results.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from codegen.arrays import (
+    RolloutResult,
+    check_groups_host,
+    check_map_args,
+    check_rollout_args,
+    map_outputs,
+    rollout_out,
+    shape_outputs,
+)
+from codegen.emit import as_sx_function, signature
+from codegen.kernels import check_step_signature
+
+
+def rollout_function(step_fn: Any, horizon: int) -> Any:
+    """The single-sample rollout ``casadi.Function`` described in the module docstring (SX)."""
+    import casadi as ca
+
+    step_fn = as_sx_function(step_fn)
+    nx, nu, n_p = check_step_signature(signature(step_fn))
+    x0 = ca.SX.sym("x0", nx)
+    u = ca.SX.sym("U", nu, horizon)
+    p = ca.SX.sym("p", n_p)
+    lo = ca.SX.sym("u_lo", nu)
+    hi = ca.SX.sym("u_hi", nu)
+    x, total, used, states = x0, 0, [], []
+    for t in range(horizon):
+        v = u[:, t]
+        # NaN-propagating clip (fmin/fmax would drop a NaN): both tests are false for NaN, v passes.
+        v = ca.if_else(v < lo, lo, ca.if_else(v > hi, hi, v))
+        x, c = step_fn(x, v, t, p)
+        total += c
+        used.append(v)
+        states.append(x)
+    return ca.Function(
+        f"{step_fn.name()}_rollout",
+        [x0, u, p, lo, hi],
+        [total, ca.hcat(used), ca.hcat(states)],
+        ["x0", "U", "p", "u_lo", "u_hi"],
+        ["cost", "U_used", "X"],
+    )
+
+
+class CasadiRollout:
+    """Rollout evaluator using CasADi (same call and result as the compiled backends).
+
+    Args:
+        step_fn: the step ``casadi.Function``.
+        horizon: T.
+        dtype: precision of the returned arrays (computation is float64).
+        parallelization: ``Function.map`` mode, ``"serial"`` or ``"thread"``.
+        threads: worker threads for ``"thread"`` (None: all cores).
+    """
+
+    backend = "casadi"
+
+    def __init__(
+        self,
+        step_fn: Any,
+        horizon: int,
+        dtype: str = "float64",
+        parallelization: str = "serial",
+        threads: int | None = None,
+    ):
+        import os
+
+        self.function = rollout_function(step_fn, horizon)
+        self.nx, self.nu, self.np = check_step_signature(signature(as_sx_function(step_fn)))
+        self.horizon, self.dtype = int(horizon), dtype
+        self.parallelization, self.threads = parallelization, threads or os.cpu_count() or 1
+        self._mapped: dict[int, Any] = {}
+
+    def mapped(self, samples: int) -> Any:
+        """``rollout.map(samples)`` (built once per sample count)."""
+        if samples not in self._mapped:
+            if self.parallelization == "serial":
+                self._mapped[samples] = self.function.map(samples)
+            else:
+                self._mapped[samples] = self.function.map(samples, self.parallelization, self.threads)
+        return self._mapped[samples]
+
+    def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
+        return rollout_out(np, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u, want_traj)
+
+    def pack(self, a: Any) -> list[np.ndarray]:
+        """Validated ``RolloutArgs`` → the mapped function's float64 inputs."""
+        k, t, nu = a.samples, self.horizon, self.nu
+        # U[i, j*T + t] = u_mean[group[j], t, i] + eps[t, i, j]: the mapped function stacks samples by column.
+        raw = a.u_mean.astype(np.float64)[a.group] + a.eps.astype(np.float64).transpose(2, 0, 1)
+        u = raw.transpose(2, 0, 1).reshape(nu, k * t)
+        # CasADi simplifies `lo != lo` to 0, so the symbolic clip cannot see a NaN bound: apply it here.
+        u[np.isnan(a.u_lo) | np.isnan(a.u_hi)] = np.nan
+        p = a.p.astype(np.float64)[a.group].T
+        return [a.x0.astype(np.float64), u, p, a.u_lo.astype(np.float64), a.u_hi.astype(np.float64)]
+
+    def __call__(
+        self,
+        x0: Any,
+        u_mean: Any,
+        eps: Any,
+        group: Any,
+        p: Any,
+        u_lo: Any,
+        u_hi: Any,
+        want_u: bool = False,
+        want_traj: bool = False,
+        out: RolloutResult | None = None,
+    ) -> RolloutResult:
+        a = check_rollout_args(
+            np, self.dtype, self.nx, self.nu, self.np, self.horizon, x0, u_mean, eps, group, p, u_lo, u_hi
+        )
+        check_groups_host(a.group, a.groups)
+        res = rollout_out(np, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u, want_traj)
+        k, t = a.samples, self.horizon
+        if k == 0:
+            return res
+        cost, used, states = self.mapped(k)(*self.pack(a))
+        res.cost[:] = np.asarray(cost).reshape(k)
+        if want_u:
+            res.u_used[:] = np.asarray(used).reshape(self.nu, k, t).transpose(2, 0, 1)
+        if want_traj:
+            res.traj[0] = a.x0[:, None]
+            res.traj[1:] = np.asarray(states).reshape(self.nx, k, t).transpose(2, 0, 1)
+        return res
+
+
+class CasadiMap:
+    """Batched evaluation with ``fn.map(N)`` (same call and result as ``codegen.backend_c.CMap``)."""
+
+    backend = "casadi"
+
+    def __init__(self, fn: Any, dtype: str = "float64"):
+        self.function = fn
+        self.signature = signature(fn)
+        self.dtype = dtype
+        self._mapped: dict[int, Any] = {}
+
+    def __call__(self, *inputs: Any, out: list[np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
+        n, flat = check_map_args(np, self.signature, "float64", inputs)
+        bufs = map_outputs(np, self.signature, self.dtype, n, out)
+        if n == 0:
+            return shape_outputs(self.signature, bufs)
+        if n not in self._mapped:
+            self._mapped[n] = self.function.map(n)
+        import casadi as ca
+
+        args = []
+        for io, a in zip(self.signature.inputs, flat, strict=True):
+            # (N, numel) → nrow x (N*ncol): map stacks the samples' columns side by side.
+            dense = a.reshape(n, io.ncol, io.nrow).transpose(2, 0, 1).reshape(io.nrow, n * io.ncol)
+            args.append(ca.DM(dense))
+        res = self._mapped[n](*args)
+        res = res if isinstance(res, (list, tuple)) else [res]
+        for io, r, b in zip(self.signature.outputs, res, bufs, strict=True):
+            dense = np.asarray(ca.densify(r)).reshape(io.nrow, n, io.ncol)
+            b[:] = dense.transpose(1, 2, 0).reshape(n, io.numel)
+        return shape_outputs(self.signature, bufs)

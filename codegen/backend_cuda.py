@@ -1,0 +1,170 @@
+"""``cuda`` backend: generated CUDA compiled with NVRTC through CuPy's ``RawModule``; one thread per sample.
+
+Arrays stay on the device: pass CuPy arrays (host arrays are copied over, the slow path) and get CuPy
+arrays back. A call launches one kernel and does no host round trip; only the outputs asked for are
+written. Group indices are not checked on the host (that would need a device→host copy); the kernel
+writes NaN for a sample whose group is out of range.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from codegen.arrays import (
+    RolloutResult,
+    check_map_args,
+    check_rollout_args,
+    map_outputs,
+    rollout_out,
+    shape_outputs,
+)
+from codegen.build import CompileError, atomic_write, cache_dir, source_hash
+from codegen.emit import Signature
+
+#: NVRTC options. No fast-math: it flushes denormals and approximates sin/exp, and the results must match
+#: the C backend and CasADi.
+NVRTC_OPTIONS = ("--std=c++14",)
+
+
+class CudaUnavailableError(RuntimeError):
+    """CuPy or a CUDA GPU is missing; the message says which and suggests the c backend."""
+
+
+def require_cupy() -> Any:
+    """Import CuPy and check that a GPU is visible; CudaUnavailableError otherwise."""
+    try:
+        import cupy
+    except ImportError as err:
+        raise CudaUnavailableError(
+            "backend='cuda' needs CuPy (pip install 'mmppi[cuda]', i.e. cupy-cuda13x); "
+            "use backend='c' or 'casadi' on machines without a GPU"
+        ) from err
+    try:
+        count = cupy.cuda.runtime.getDeviceCount()
+    except Exception as err:  # CuPy raises CUDARuntimeError when no driver is loaded
+        raise CudaUnavailableError(f"backend='cuda': no usable CUDA device ({err}); use backend='c'") from err
+    if count < 1:
+        raise CudaUnavailableError("backend='cuda': no CUDA device found; use backend='c'")
+    return cupy
+
+
+def load_module(source: str, kernel: str, stem: str) -> Any:
+    """Compile ``source`` with NVRTC and return CuPy function ``kernel``.
+
+    The source is also written to the build cache so that a compile error can name a file to look at.
+    CuPy keeps its own on-disk cache of compiled modules (keyed by source and options).
+    """
+    cupy = require_cupy()
+    path = cache_dir() / f"{stem}_{source_hash(source)[:20]}.cu"
+    if not path.exists():
+        atomic_write(path, source)
+    try:
+        module = cupy.RawModule(code=source, options=NVRTC_OPTIONS)
+        return module.get_function(kernel)
+    except Exception as err:
+        if type(err).__name__ != "CompileException":
+            raise
+        raise CompileError(f"NVRTC failed to compile generated source {path}:\n{err}") from err
+
+
+def _grid(n: int, threads: int | None) -> tuple[tuple[int], tuple[int]]:
+    if threads is None:
+        # Small batches: smaller blocks spread the work over more SMs (one thread per sample is
+        # latency-bound, so occupancy per SM matters less than the number of SMs busy).
+        threads = 128 if n >= 128 * 264 else 64 if n >= 64 * 132 else 32
+    return ((max(1, -(-n // threads)),), (threads,))
+
+
+class CudaRollout:
+    """Rollout evaluator over a CUDA kernel (see ``codegen.kernels`` for semantics and layouts).
+
+    Args:
+        source: CUDA source (``codegen.kernels.rollout_source`` with the cuda dialect).
+        spec: its spec.
+        dtype: precision the source was generated for.
+        horizon: T.
+        block_threads: CUDA threads per block (None: chosen from K).
+    """
+
+    backend = "cuda"
+
+    def __init__(
+        self, source: str, spec: dict[str, Any], dtype: str, horizon: int, block_threads: int | None = None
+    ):
+        self.cupy = require_cupy()
+        self.spec, self.dtype, self.horizon, self.block_threads = spec, dtype, int(horizon), block_threads
+        self.nx, self.nu, self.np = spec["nx"], spec["nu"], spec["np"]
+        self._kernel = load_module(source, f"{spec['kernel']}_rollout", f"{spec['kernel']}_rollout_{dtype}")
+
+    def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
+        """Device output buffers for ``samples`` samples, to pass as ``out=`` on every call."""
+        return rollout_out(
+            self.cupy, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u, want_traj
+        )
+
+    def __call__(
+        self,
+        x0: Any,
+        u_mean: Any,
+        eps: Any,
+        group: Any,
+        p: Any,
+        u_lo: Any,
+        u_hi: Any,
+        want_u: bool = False,
+        want_traj: bool = False,
+        out: RolloutResult | None = None,
+        stream: Any = None,
+    ) -> RolloutResult:
+        """Roll out K samples on the device (asynchronous on ``stream``, default: current stream)."""
+        cp = self.cupy
+        a = check_rollout_args(
+            cp, self.dtype, self.nx, self.nu, self.np, self.horizon, x0, u_mean, eps, group, p, u_lo, u_hi
+        )
+        res = rollout_out(cp, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u, want_traj)
+        if a.samples == 0:
+            return res
+        null = np.uintp(0)
+        args = (
+            np.int64(a.samples),
+            np.int32(self.horizon),
+            np.int32(a.groups),
+            a.x0,
+            a.u_mean,
+            a.eps,
+            a.group,
+            a.p,
+            a.u_lo,
+            a.u_hi,
+            res.cost,
+            null if res.u_used is None else res.u_used,
+            null if res.traj is None else res.traj,
+        )
+        grid, block = _grid(a.samples, self.block_threads)
+        self._kernel(grid, block, args, stream=stream)
+        return res
+
+
+class CudaMap:
+    """Batched evaluation of a function on the device, one thread per row (inputs (N, *shape))."""
+
+    backend = "cuda"
+
+    def __init__(self, source: str, sig: Signature, dtype: str):
+        from codegen.kernels import c_identifier
+
+        self.cupy = require_cupy()
+        self.signature, self.dtype = sig, dtype
+        name = c_identifier(sig.name)
+        self._kernel = load_module(source, f"{name}_map", f"{name}_map_{dtype}")
+
+    def __call__(self, *inputs: Any, out: list[Any] | None = None) -> tuple[Any, ...]:
+        cp = self.cupy
+        n, flat = check_map_args(cp, self.signature, self.dtype, inputs)
+        bufs = map_outputs(cp, self.signature, self.dtype, n, out)
+        if n:
+            grid, block = _grid(n, None)
+            self._kernel(grid, block, (np.int64(n), *flat, *bufs))
+        return shape_outputs(self.signature, bufs)

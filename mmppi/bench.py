@@ -1,0 +1,184 @@
+"""`mmppi bench`: rollout timings on every backend (CasADi reference in the same run) and full control steps.
+
+Workload (both parts): the real `step` with the full cost and two active obstacles, K = 2600 samples,
+T = 50, four parameter groups (the four modes' weight vectors), perturbations of the controller's default
+standard deviations. Timing: medians and p99 of `repeats` calls after warm-up (`codegen.bench`).
+
+* rollout: `c-float32`, `c-float64`, `casadi-map-serial`, `casadi-map-thread`, `casadi-codegen-c`,
+  `cuda-float32` (with CuPy and a GPU; CUDA events, and host wall time);
+* controller steps: `mmppi-<backend>-step`, `mppi-<backend>-step` — one whole `step()` (sampling,
+  rollouts of all modes, weights, re-rolls, combination) from a state where all four modes are active,
+  host wall time after the device is synchronised.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: A state and two obstacles that make every mode active (TCPA 1.8 s).
+BENCH_SPEED_MPS = 25.0
+BENCH_OBSTACLES = ((45.0, 0.0, 0.0, 0.0, 1.0), (75.0, 3.5, 0.0, 0.0, 1.0))
+
+
+def _rollout_inputs(horizon: int) -> dict[str, Any]:
+    from mmppi.controller import default_mode_weights
+    from mmppi.settings import ControllerSettings
+    from model import CostWeights, build_step
+
+    sm = build_step(n_obstacles=2)
+    p = sm.default_p(obstacles=BENCH_OBSTACLES, v_ref_mps=BENCH_SPEED_MPS)
+    rows = np.stack([sm.layout.with_weights(p, w) for w in default_mode_weights(CostWeights()).values()])
+    u_lo, u_hi = sm.u_bounds()
+    s = ControllerSettings()
+    return {"step_fn": sm.fn, "horizon": horizon, "x0": sm.x0_example(BENCH_SPEED_MPS),
+            "u_mean": np.zeros((len(rows), horizon, sm.nu)), "p": rows, "u_lo": u_lo, "u_hi": u_hi,
+            "eps_sigma": np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])}
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model, core count, platform, compiler and library versions, GPU name if any."""
+    cpu = platform.processor()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    info: dict[str, Any] = {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
+                            "python": platform.python_version(), "numpy": np.__version__}
+    try:
+        import casadi
+
+        info["casadi"] = casadi.__version__
+    except ImportError:
+        pass
+    try:
+        out = subprocess.run([os.environ.get("CC", "gcc"), "--version"], capture_output=True, text=True)
+        info["cc"] = out.stdout.splitlines()[0]
+    except (OSError, IndexError):
+        pass
+    gpu = gpu_name()
+    if gpu:
+        info["gpu"] = gpu
+    return info
+
+
+def gpu_name() -> str | None:
+    try:
+        import cupy
+
+        return cupy.cuda.runtime.getDeviceProperties(0)["name"].decode()
+    except Exception:  # noqa: BLE001 - no CuPy, driver or device
+        return None
+
+
+def rollout_bench(samples: int = 2600, horizon: int = 50, names: list[str] | None = None,
+                  repeats: int = 20) -> list[dict[str, Any]]:
+    """Rollout timings (list of {name, samples, horizon, median_ms, p99_ms, ...}), speed-ups vs c-float32."""
+    from codegen.bench import ALL, bench_rollout
+
+    if names is None:
+        names = [n for n in ALL if n != "cuda-float32" or gpu_name()]
+    results = bench_rollout(samples=samples, names=names, repeats=repeats, **_rollout_inputs(horizon))
+    base = next((r["median_ms"] for r in results if r["name"] == "c-float32"), None)
+    for r in results:
+        if base and r["name"] != "c-float32":
+            r["slower_than_c_float32"] = r["median_ms"] / base
+    return results
+
+
+def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon: int = 50,
+                     repeats: int = 30, warmup: int = 5) -> dict[str, Any]:
+    """Median / p99 wall time of one full `step()` of `kind` ('mmppi' or 'mppi'), and of its parts."""
+    from mmppi.controller import MPPI, MultiModalMPPI
+    from mmppi.settings import ControllerSettings
+    from model.vehicle import NX, State
+
+    cls = {"mmppi": MultiModalMPPI, "mppi": MPPI}[kind]
+    ctl = cls(ControllerSettings(samples=samples, horizon=horizon, backend=backend), v_ref_mps=BENCH_SPEED_MPS)
+    x = np.zeros(NX)
+    x[State.VX] = BENCH_SPEED_MPS
+    obstacles = np.array(BENCH_OBSTACLES)
+    parts: dict[str, list[float]] = {}
+    times = []
+    for i in range(warmup + repeats):
+        t0 = time.perf_counter()
+        plan = ctl.step(x, obstacles)
+        dt = time.perf_counter() - t0
+        if i >= warmup:
+            times.append(dt * 1e3)
+            for key, value in plan.timings_ms.items():
+                parts.setdefault(key, []).append(value)
+    active = sum(m.active for m in plan.modes)
+    return {"name": f"{kind}-{backend}-{ctl.settings.dtype}-step", "samples": samples, "horizon": horizon,
+            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
+            "repeats": repeats, "active_modes": active,
+            "parts_median_ms": {k: float(np.median(v)) for k, v in parts.items()}}
+
+
+def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int = 2600, horizon: int = 50,
+              repeats: int = 30, verbose: bool = True) -> dict[str, Any]:
+    """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}."""
+    backends = backends or (["c", "cuda"] if gpu_name() else ["c"])
+    results: list[dict[str, Any]] = []
+    if kind in ("all", "rollout"):
+        names = ["c-float32", "c-float64", "casadi-map-serial", "casadi-map-thread", "casadi-codegen-c"]
+        if "cuda" in backends:
+            names.append("cuda-float32")
+        names = [n for n in names if n.split("-")[0] in backends or n.startswith("casadi")]
+        if verbose:
+            print(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...", flush=True)
+        results += rollout_bench(samples, horizon, names, max(repeats, 20))
+    for ctl in ("mmppi", "mppi"):
+        if kind in ("all", ctl):
+            for backend in backends:
+                if backend == "casadi":
+                    continue
+                if verbose:
+                    print(f"{ctl} control step on {backend} ...", flush=True)
+                results.append(controller_bench(ctl, backend, samples, horizon, repeats))
+    report = {"machine": machine_info(), "results": results}
+    if verbose:
+        print(format_table(report))
+    return report
+
+
+def format_table(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    lines = [f"machine: {m.get('cpu')} ({m.get('cores')} cores)" + (f", GPU {m['gpu']}" if "gpu" in m else ""),
+             f"{'name':28s} {'K':>6s} {'T':>4s} {'median ms':>10s} {'p99 ms':>9s}  notes"]
+    for r in report["results"]:
+        note = ""
+        if "slower_than_c_float32" in r:
+            note = f"{r['slower_than_c_float32']:.1f}x c-float32"
+        if "parts_median_ms" in r:
+            note = ", ".join(f"{k} {v:.2f}" for k, v in r["parts_median_ms"].items() if k != "total")
+        if "wall_median_ms" in r:
+            note += f" host wall {r['wall_median_ms']:.3f} ms"
+        lines.append(f"{r['name']:28s} {r['samples']:6d} {r['horizon']:4d} {r['median_ms']:10.3f} "
+                     f"{r['p99_ms']:9.3f}  {note}")
+    return "\n".join(lines)
+
+
+def write_gpu_bundle(directory: str | os.PathLike[str], samples: int = 2600, horizon: int = 50) -> Path:
+    """The vehicle step's kernels and a C float64 reference for `python -m codegen.gpu_check` (no CasADi
+    needed on the GPU machine)."""
+    from codegen.gpu_check import write_bundle
+
+    return write_bundle(directory, samples=samples, seed=0, meta={"model": "build_step(n_obstacles=2)"},
+                        **_rollout_inputs(horizon))
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m mmppi.bench")
+    parser.add_argument("--gpu-bundle", required=True, help="write a codegen.gpu_check bundle here")
+    opts = parser.parse_args()
+    print(write_gpu_bundle(opts.gpu_bundle))
