@@ -41,10 +41,11 @@ class Scenario:
     occluders: tuple[np.ndarray, ...] = ()
     facts: dict[str, str] = field(default_factory=dict)
     ego_y_m: float = 0.0
+    reveal_together: bool = False
 
     def perception(self) -> Perception:
         return Perception(list(self.obstacles), self.reveal, self.reveal_ttc_s, self.reveal_distance_m,
-                          [np.asarray(o, float) for o in self.occluders])
+                          [np.asarray(o, float) for o in self.occluders], self.reveal_together)
 
     def with_overrides(self, mu: float | None = None, ttc_s: float | None = None,
                        speed_mps: float | None = None) -> Scenario:
@@ -71,9 +72,7 @@ def available() -> list[str]:
 
 def load(name_or_path: str) -> Scenario:
     """A built-in scenario by name, or a scenario TOML file by path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = DATA_DIR / f"{name_or_path}.toml"
+    path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
     if not path.is_file():
         raise ValueError(f"unknown scenario {name_or_path!r}; built-in: {', '.join(available())}")
     with open(path, "rb") as fh:
@@ -95,4 +94,5 @@ def load(name_or_path: str) -> Scenario:
         reveal_distance_m=float(reveal.get("distance_m", 60.0)),
         occluders=tuple(np.asarray(o["polygon"], float) for o in d.get("occluders", [])),
         facts=dict(d.get("facts", {})), ego_y_m=float(d.get("ego_y_m", 0.0)),
+        reveal_together=bool(reveal.get("together", False)),
     )

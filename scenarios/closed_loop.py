@@ -86,9 +86,9 @@ def make_plant(kind: str, scenario: Scenario) -> Any:
 
         return DoubleTrackPlant(mu=scenario.mu)
     if kind == "commonroad-std":
-        from scenarios.commonroad_plant import CommonRoadSTDPlant
+        from scenarios.commonroad_plant import CommonRoadPlant
 
-        return CommonRoadSTDPlant(mu=scenario.mu)
+        return CommonRoadPlant(mu=scenario.mu)
     raise ValueError(f"unknown plant {kind!r}; choose double-track or commonroad-std")
 
 
@@ -109,8 +109,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     perception = scenario.perception()
     path = scenario.path
     x0, y0, psi0 = (float(v) for v in path.point(0.0))
-    sim.reset(x=x0 - math.sin(psi0) * scenario.ego_y_m, y=y0 + math.cos(psi0) * scenario.ego_y_m, psi=psi0,
-              speed_mps=scenario.speed_mps)
+    sim.reset(x_m=x0 - math.sin(psi0) * scenario.ego_y_m, y_m=y0 + math.cos(psi0) * scenario.ego_y_m,
+              psi_rad=psi0, speed_mps=scenario.speed_mps)
 
     steps_per_ctrl = round(CONTROL_DT_S / PLANT_DT_S)
     n_ctrl = int(math.ceil(scenario.duration_s / CONTROL_DT_S))
@@ -150,7 +150,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
         rollout_modes.append(plan.rollout_modes)
         weights = {m.name: m.weight for m in plan.modes}
         rows.append([t, st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps, st.steer_rad,
-                     st.ax_mps2, st.ay_mps2, float(np.max(st.friction_use)), st.sideslip_rad, theta,
+                     st.ax_mps2, st.ay_mps2, float(np.max(st.friction_usage)), st.sideslip_rad, theta,
                      cmd_steer, cmd_ax, *plan.u_applied, solve, plan.tcpa_s, len(perceived),
                      float(plan.fallback), *(weights.get(m, 0.0) for m in ("prior", "brake", "accel",
                                                                            "evasive")), plan.cost])

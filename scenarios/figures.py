@@ -46,8 +46,9 @@ def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> Non
 
 
 def snapshot_steps(result: RunResult) -> list[int]:
+    """Just after the reveal (the modes have seen the obstacles), half-way to the end, the end."""
     n = len(result.plans_xy)
-    first = result.reveal_step if result.reveal_step is not None else 0
+    first = min(result.reveal_step + 1, n - 1) if result.reveal_step is not None else 0
     return sorted({first, (first + n - 1) // 2, n - 1})
 
 
@@ -71,7 +72,8 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
         ax.set_title(f"t = {t:.2f} s, v = {tr['vx_mps'][k] * 3.6:.0f} km/h, selected: {result.selected[k]}",
                      fontsize=9)
         ax.set_xlim(x_lo, x_hi)
-        ax.set_aspect("equal", adjustable="datalim")
+        y_mid = 0.5 * (scenario.path.left_edge_m + scenario.path.right_edge_m)
+        ax.set_ylim(y_mid - 9.0, y_mid + 9.0)
         ax.set_ylabel("Y [m]")
     handles = [plt.Line2D([], [], color=c, lw=2) for c in MODE_COLOURS.values()]
     axes[0, 0].legend(handles, list(MODE_COLOURS), loc="upper left", fontsize=7, ncol=5, title="rollouts")
@@ -123,7 +125,6 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
                  f"{s['min_clearance_m']:.2f} m, solve {s['solve_ms']['mean']:.1f} ms")
         ax.plot(res.trace["x_m"], res.trace["y_m"], color=CONTROLLER_COLOURS.get(s["controller"]), lw=2,
                 label=label)
-    ax.set_aspect("equal", adjustable="datalim")
     ax.set(xlabel="X [m]", ylabel="Y [m]", title=scenario.name)
     ax.legend(fontsize=8, loc="upper left")
     mm = [r for r in results if r.summary["controller"] == "mmppi"]

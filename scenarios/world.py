@@ -7,7 +7,8 @@
   `ttc`: time to collision TTC = longitudinal gap (ego front bumper to the obstacle's near face, along the
   ego heading) / closing speed <= `reveal_ttc_s`; `distance`: centre distance <= `reveal_distance_m`;
   `visible`: the line of sight from the ego sensor (front bumper centre) to any corner of the obstacle is
-  not blocked by an occluder polygon. Perceived velocities are the true ones (constant-velocity
+  not blocked by an occluder polygon. With `together`, every obstacle is revealed with the first one.
+  Perceived velocities are the true ones (constant-velocity
   prediction is the controller's job).
 """
 
@@ -101,6 +102,7 @@ class Perception:
     reveal_ttc_s: float = 2.0
     reveal_distance_m: float = 60.0
     occluders: list[np.ndarray] = field(default_factory=list)
+    together: bool = False  # reveal every obstacle once the first one is revealed
     seen_at_s: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -126,6 +128,9 @@ class Perception:
         for ob in self.obstacles:
             if ob.name not in self.seen_at_s and self._revealed(ob, t_s, ego_xy, psi, speed):
                 self.seen_at_s[ob.name] = t_s
+                if self.together:
+                    self.seen_at_s.update({o.name: t_s for o in self.obstacles if o.name not in self.seen_at_s})
+        for ob in self.obstacles:
             if ob.name in self.seen_at_s:
                 rows.append([*ob.centre(t_s), *ob.velocity(t_s), ob.radius_m])
         return np.array(rows, dtype=float).reshape(-1, 5)

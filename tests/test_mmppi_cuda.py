@@ -1,0 +1,63 @@
+"""Controllers and samplers on the GPU (cuda backend) against the c backend. Skips without CuPy or a GPU."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mmppi.controller import MPPI, MultiModalMPPI
+from mmppi.sampling import GaussianSampler, SobolSampler
+from mmppi.settings import ControllerSettings
+from model.vehicle import NX, State
+
+pytestmark = pytest.mark.cuda
+SIGMA = np.array([0.1, 4.0])
+
+
+@pytest.fixture(scope="module")
+def cp():
+    cupy = pytest.importorskip("cupy")
+    try:
+        if cupy.cuda.runtime.getDeviceCount() < 1:
+            pytest.skip("no CUDA device")
+    except Exception as err:  # noqa: BLE001 - no driver
+        pytest.skip(f"no CUDA device ({err})")
+    return cupy
+
+
+@pytest.mark.parametrize("kind", ["sobol", "gaussian"])
+def test_samplers_match_c(cp, kind):
+    if kind == "sobol":
+        gpu, cpu = (SobolSampler(50, SIGMA, 1024, b, seed=5) for b in ("cuda", "c"))
+    else:
+        gpu, cpu = (GaussianSampler(50, SIGMA, b, seed=5) for b in ("cuda", "c"))
+    counts = [1024, 512, 512] if kind == "sobol" else [2048]
+    a, b = gpu.sample(counts), cpu.sample(counts)
+    assert isinstance(a, cp.ndarray)
+    err = np.abs(cp.asnumpy(a) - b) / SIGMA[None, :, None]
+    assert err.max() < 5e-5, err.max()  # CUDA's normcdfinvf vs Giles' erfinv, same 23-bit uniforms
+
+
+def _ego(vx):
+    x = np.zeros(NX)
+    x[State.VX] = vx
+    return x
+
+
+@pytest.mark.parametrize("cls", [MultiModalMPPI, MPPI])
+def test_controller_cuda_agrees_with_c_statistically(cp, cls):
+    obstacle = [45.0, 0.0, 0.0, 0.0, 1.0]
+    costs = {}
+    for backend in ("c", "cuda"):
+        c = []
+        for seed in range(3):
+            ctl = cls(ControllerSettings(backend=backend, seed=seed), v_ref_mps=25.0)
+            for _ in range(6):
+                plan = ctl.step(_ego(25.0), [obstacle], shift=False)
+            assert isinstance(plan.u_plan, np.ndarray) and isinstance(plan.x_plan, np.ndarray)
+            assert not plan.fallback and np.all(np.isfinite(plan.x_plan))
+            c.append(plan.cost)
+        costs[backend] = np.array(c)
+    # same algorithm, different random numbers: the plans' costs agree within their seed-to-seed spread
+    spread = max(np.ptp(costs["c"]), np.ptp(costs["cuda"]), 0.05 * costs["c"].mean())
+    assert abs(costs["c"].mean() - costs["cuda"].mean()) <= 2 * spread, costs

@@ -1,0 +1,65 @@
+"""Built-in scenarios: they load, and each stated feasibility fact holds for the plant (open-loop probes)."""
+
+import numpy as np
+import pytest
+
+from scenarios import catalog
+from scenarios.feasibility import probe
+from scenarios.world import Obstacle, Perception, line_of_sight, point_polygon_distance
+
+# fact key -> (probe action, what the outcome must satisfy)
+FACTS = {
+    "stop_before_first": ("brake", lambda o: o.stopped and not o.collision),
+    "no_stop_before_first": ("brake", lambda o: o.collision),
+    "brake_collides": ("brake", lambda o: o.collision),
+    "hold_collides": ("hold", lambda o: o.collision),
+    "accel_passes": ("accel", lambda o: not o.collision and o.min_clearance_m > 0.1),
+    "swerve_collides": ("swerve", lambda o: o.collision or o.loss_of_control),
+}
+CASES = [(name, fact) for name in catalog.available() for fact in catalog.load(name).facts]
+
+
+def test_reference_scenarios_exist():
+    names = set(catalog.available())
+    assert {"dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu", "curve"} <= names
+    curve = catalog.load("curve")
+    assert np.any(curve.path.segments[:, 4] != 0)  # something is not a straight road
+
+
+@pytest.mark.parametrize("name, fact", CASES)
+def test_stated_fact_holds_for_the_plant(name, fact):
+    scenario = catalog.load(name)
+    action, holds = FACTS[fact]
+    outcome = probe(scenario, action)
+    assert outcome.reveal_s is not None, "the obstacles were never revealed"
+    assert holds(outcome), f"{name}: {scenario.facts[fact]!r} does not hold: {outcome}"
+
+
+def test_dlc_reveal_distance_matches_ttc():
+    s = catalog.load("dlc-ttc2.0")
+    o = probe(s, "hold", duration_s=3.0)
+    x_front = 27.78 * o.reveal_s + 2.254
+    gap = s.obstacles[0].x_m - 0.7 - x_front
+    assert gap == pytest.approx(2.0 * 27.78, abs=27.78 * 0.05 + 0.5)  # within one 20 Hz tick
+
+
+def test_overrides_and_errors():
+    s = catalog.load("dlc-ttc2.0").with_overrides(mu=0.6, ttc_s=1.5, speed_mps=20.0)
+    assert (s.mu, s.reveal_ttc_s, s.speed_mps) == (0.6, 1.5, 20.0)
+    with pytest.raises(ValueError, match="mu"):
+        catalog.load("dlc-ttc2.0").with_overrides(mu=-1)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        catalog.load("nope")
+
+
+def test_occlusion_and_geometry_helpers():
+    wall = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
+    assert not line_of_sight(np.array([-5.0, 5.0]), np.array([15.0, 5.0]), [wall])
+    assert line_of_sight(np.array([-5.0, -1.0]), np.array([15.0, -1.0]), [wall])
+    d = point_polygon_distance(np.array([[5.0, 5.0], [13.0, 5.0], [13.0, 14.0]]), wall)
+    np.testing.assert_allclose(d, [0.0, 3.0, 5.0])
+    ob = Obstacle("o", 50.0, 0.0)
+    per = Perception([ob], reveal="distance", reveal_distance_m=20.0)
+    assert len(per.perceive(0.0, np.array([0.0, 0.0]), 0.0, 10.0)) == 0
+    assert len(per.perceive(1.0, np.array([35.0, 0.0]), 0.0, 10.0)) == 1
+    assert len(per.perceive(2.0, np.array([0.0, 0.0]), 0.0, 10.0)) == 1  # latched
