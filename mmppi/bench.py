@@ -101,7 +101,8 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
     from model.vehicle import NX, State
 
     cls = {"mmppi": MultiModalMPPI, "mppi": MPPI}[kind]
-    ctl = cls(ControllerSettings(samples=samples, horizon=horizon, backend=backend), v_ref_mps=BENCH_SPEED_MPS)
+    settings = ControllerSettings(samples=samples, horizon=horizon, backend=backend)
+    ctl = cls(settings, v_ref_mps=BENCH_SPEED_MPS)
     x = np.zeros(NX)
     x[State.VX] = BENCH_SPEED_MPS
     obstacles = np.array(BENCH_OBSTACLES)
@@ -151,7 +152,8 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
 
 def format_table(report: dict[str, Any]) -> str:
     m = report["machine"]
-    lines = [f"machine: {m.get('cpu')} ({m.get('cores')} cores)" + (f", GPU {m['gpu']}" if "gpu" in m else ""),
+    gpu = f", GPU {m['gpu']}" if "gpu" in m else ""
+    lines = [f"machine: {m.get('cpu')} ({m.get('cores')} cores){gpu}",
              f"{'name':28s} {'K':>6s} {'T':>4s} {'median ms':>10s} {'p99 ms':>9s}  notes"]
     for r in report["results"]:
         note = ""

@@ -1,7 +1,8 @@
 """Built-in scenarios: TOML files in `scenarios/data/`, loaded into `Scenario` objects.
 
 A scenario file holds: `name`, `description`, `mu`, `speed_mps` (initial and reference speed),
-`duration_s`, `goal_s_m` (passing this path position counts as reaching the goal), a `[road]` table (`pieces` as
+`duration_s`, `goal_s_m` (passing this path position counts as reaching the goal), a `[road]` table
+(`pieces` as
 `[length_m, curvature_1pm]` rows, `left_edge_m`, `right_edge_m`), a `[reveal]` table (`kind` = ttc,
 distance, visible or always; `ttc_s`; `distance_m`), `[[obstacles]]` (fields of `scenarios.world.Obstacle`)
 and `[[occluders]]` (`polygon` = list of [x, y]). Each file also states, in `facts`, what must hold for the

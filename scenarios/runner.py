@@ -65,7 +65,8 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, **kwargs:
 def _one_line(s: dict[str, Any]) -> str:
     clear = s["min_clearance_m"]
     return (f"  -> {'SUCCESS' if s['success'] else 'FAIL'} ({s['end']}), min clearance "
-            f"{'n/a' if clear is None else f'{clear:.2f} m'}, max |beta| {s['max_abs_sideslip_deg']:.1f} deg, "
+            f"{'n/a' if clear is None else f'{clear:.2f} m'}, "
+            f"max |beta| {s['max_abs_sideslip_deg']:.1f} deg, "
             f"final speed {s['final_speed_mps'] * 3.6:.0f} km/h, solve mean {s['solve_ms']['mean']:.2f} ms "
             f"p99 {s['solve_ms']['p99']:.2f} ms, wall {s['wall_time_s']:.1f} s")
 
@@ -78,7 +79,8 @@ def results_table(rows: list[dict[str, Any]]) -> str:
         clear = "n/a" if s["min_clearance_m"] is None else f"{s['min_clearance_m']:.2f}"
         ms = s["solve_ms"]
         modes = ", ".join(f"{k} {v}" for k, v in sorted(s["modes_selected"].items()))
-        lines.append(f"| {s['scenario']} | {s['controller']} | {'yes' if s['success'] else 'no'} | {s['end']} "
+        ok = "yes" if s["success"] else "no"
+        lines.append(f"| {s['scenario']} | {s['controller']} | {ok} | {s['end']} "
                      f"| {clear} | {s['max_abs_sideslip_deg']:.1f} | {s['final_speed_mps'] * 3.6:.0f} | "
                      f"{ms['mean']:.2f} / {ms['p99']:.2f} / {ms['max']:.2f} | {modes} |")
     return "\n".join(lines) + "\n"

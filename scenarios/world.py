@@ -129,14 +129,16 @@ class Perception:
             if ob.name not in self.seen_at_s and self._revealed(ob, t_s, ego_xy, psi, speed):
                 self.seen_at_s[ob.name] = t_s
                 if self.together:
-                    self.seen_at_s.update({o.name: t_s for o in self.obstacles if o.name not in self.seen_at_s})
+                    for other in self.obstacles:
+                        self.seen_at_s.setdefault(other.name, t_s)
         for ob in self.obstacles:
             if ob.name in self.seen_at_s:
                 rows.append([*ob.centre(t_s), *ob.velocity(t_s), ob.radius_m])
         return np.array(rows, dtype=float).reshape(-1, 5)
 
 
-def time_to_collision(front: np.ndarray, heading: np.ndarray, speed: float, ob: Obstacle, t_s: float) -> float:
+def time_to_collision(front: np.ndarray, heading: np.ndarray, speed: float, ob: Obstacle,
+                      t_s: float) -> float:
     """Longitudinal gap from the ego front bumper to the obstacle's near face over the closing speed [s]."""
     corners = ob.polygon(t_s)
     gap = float(np.min((corners - front) @ heading))

@@ -1,0 +1,45 @@
+"""Closed loop: every scenario runs headless end to end; MMPPI solves the reference DLC; outputs written."""
+
+import json
+
+import numpy as np
+import pytest
+
+from scenarios import catalog
+from scenarios.closed_loop import TRACE_FIELDS, run_closed_loop
+from scenarios.runner import results_table, write_run
+
+SUMMARY_KEYS = {"scenario", "controller", "backend", "seed", "samples", "horizon", "mu", "ttc_s", "success",
+                "collision", "off_road", "min_clearance_m", "max_abs_sideslip_deg", "max_abs_yaw_rate_radps",
+                "max_lateral_accel_mps2", "final_speed_mps", "stopped", "sim_time_s", "solve_ms",
+                "modes_selected", "version"}
+
+
+@pytest.mark.parametrize("name", catalog.available())
+def test_every_scenario_runs_headless(name, tmp_path):
+    scenario = catalog.load(name)
+    res = run_closed_loop(scenario, "mmppi", samples=256, seed=1)
+    s = res.summary
+    assert SUMMARY_KEYS <= set(s)
+    assert s["sim_time_s"] > 0.5 and np.isfinite(s["max_abs_sideslip_deg"])
+    assert set(res.trace) == set(TRACE_FIELDS) and all(np.all(np.isfinite(res.trace[k]))
+                                                       for k in ("x_m", "y_m", "vx_mps"))
+    write_run(res, scenario, tmp_path / name, figures=name == "dlc-ttc2.0")
+    loaded = json.loads((tmp_path / name / "summary.json").read_text())
+    assert loaded["scenario"] == name
+    assert "| " + name in results_table([s])
+
+
+def test_mmppi_solves_the_reference_double_lane_change():
+    # measured: success with a clearance of ~1.7 m at K = 2600 (seed 0); generous bound on the clearance
+    res = run_closed_loop(catalog.load("dlc-ttc2.0"), "mmppi", samples=2600, seed=0)
+    s = res.summary
+    assert s["success"] and not s["collision"] and not s["off_road"], s
+    assert s["min_clearance_m"] > 0.3 and s["max_abs_sideslip_deg"] < 10.0
+
+
+def test_same_seed_same_run():
+    scenario = catalog.load("curve").with_overrides(speed_mps=15.0)
+    a = run_closed_loop(scenario, "mppi", samples=128, seed=3)
+    b = run_closed_loop(scenario, "mppi", samples=128, seed=3)
+    np.testing.assert_array_equal(a.trace["x_m"], b.trace["x_m"])
