@@ -161,7 +161,10 @@ class Limits(_Params):
     max_yaw_rate_radps: float = 1.0  # absolute cap; the cost also caps |r| at mu g / vx (steady-state limit)
     min_speed_mps: float = 1.0  # below: the 'stop / low speed' penalty of the paper's cost
     friction_safety: float = 0.95  # axle |Fx| may use 95 % of mu Fz (the paper's safety factor)
-    safe_dist_obstacle_m: float = 1.5  # obstacle penalty active when the circle gap is below this
+    # obstacle penalty active when the circle gap is below this. The circles already over-cover the body
+    # laterally by 0.58 m; 1.0 m leaves the centre of the adjacent 3.5 m lane free of penalty when passing
+    # a 1.4 m obstacle (1.5 m made passing it cost as much as stopping, and the car crawled).
+    safe_dist_obstacle_m: float = 1.0
     safe_dist_edge_m: float = 0.3  # road-edge penalty active when the circle-to-edge gap is below this
 
     def _validate(self) -> None:

@@ -75,6 +75,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from scenarios.campaign import run_campaign
+    from scenarios.runner import DEMO_SCENARIOS
+
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else DEMO_SCENARIOS
+    run_campaign(Path(args.out), scenarios, tuple(args.controllers.split(",")), args.seeds, args.backend,
+                 args.samples)
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from mmppi.bench import run_bench
 
@@ -130,6 +140,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
     p.add_argument("--openloop", action="store_true", help="only the model summary and open-loop figure")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("campaign", help="several seeds per scenario and controller -> results.md")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--scenarios", help="comma-separated (default: the four reference scenarios)")
+    p.add_argument("--controllers", default="mmppi,mppi")
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
+    p.add_argument("--samples", type=int, default=2600)
+    p.add_argument("--out", default="results/campaign")
+    p.set_defaults(func=_cmd_campaign)
 
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
     p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),

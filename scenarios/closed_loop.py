@@ -35,6 +35,7 @@ PLANT_DT_S = 1e-3
 CONTROL_DT_S = 0.05
 CHECK_EVERY = 5  # plant steps between collision / off-road checks
 STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
+SIDESLIP_MIN_SPEED_MPS = 2.0
 TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
                 "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
                 "u_steer_rate_radps", "u_jerk_mps3", "solve_ms", "tcpa_s", "n_perceived", "fallback",
@@ -57,10 +58,12 @@ class RunResult:
 
 def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int = 0, samples: int = 2600,
                     settings: Any = None) -> Any:
-    """A controller for the scenario (friction mu known to the controller, reference = scenario speed)."""
+    """A controller for the scenario: prediction model from the plant vehicle (`prediction_params`), the
+    scenario's friction known, reference speed = scenario speed."""
     from mmppi.settings import ControllerSettings
+    from scenarios.prediction_params import prediction_vehicle
 
-    vehicle = VehicleParams(mu=scenario.mu)
+    vehicle = prediction_vehicle(scenario.mu)
     s = settings or ControllerSettings(backend=backend, seed=seed, samples=samples)
     kwargs = dict(vehicle=vehicle, path=scenario.path, v_ref_mps=scenario.speed_mps)
     if name == "mmppi":
@@ -205,7 +208,10 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
         "success": bool(success), "collision": bool(collision), "off_road": bool(off_road),
         "loss_of_control": sim.loss_of_control is not None, "end": end_reason,
         "min_clearance_m": float(min_clear) if math.isfinite(min_clear) else None,
-        "max_abs_sideslip_deg": float(np.degrees(np.abs(trace["sideslip_rad"]).max())),
+        # sideslip is ill-defined near standstill: counted above SIDESLIP_MIN_SPEED_MPS only
+        "max_abs_sideslip_deg": float(np.degrees(np.abs(np.where(
+            np.hypot(trace["vx_mps"], trace["vy_mps"]) > SIDESLIP_MIN_SPEED_MPS, trace["sideslip_rad"], 0.0)
+        ).max())),
         "max_abs_yaw_rate_radps": float(np.abs(trace["r_radps"]).max()),
         "max_lateral_accel_mps2": float(np.abs(trace["ay_mps2"]).max()),
         "final_speed_mps": float(math.hypot(st.vx_mps, st.vy_mps)), "stopped": end_reason == "stopped",

@@ -1,0 +1,42 @@
+"""The controller's prediction-model parameters, taken from the plant vehicle (nothing tuned per scenario).
+
+The prediction model (`model.VehicleParams`) gets the plant's mass, yaw inertia, axle positions, CoG height
+and drag, its tyres' axle cornering stiffness at the static loads (the slope dF_y/d alpha at alpha = 0 of
+the plant's Magic-Formula tyre, two tyres per axle), and the scenario's road friction. The rest (ego
+collision circles, brake and drive splits) keep `VehicleParams` defaults: the plant is rear-wheel drive
+like the default, and its ABS-controlled brakes are what the default's ideal EBD approximates.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+from model.params import VehicleParams
+from scenarios.plant_params import PlantParams
+
+_SLOPE_STEP_RAD = 1e-5
+
+
+def axle_cornering_stiffness_npr(plant: PlantParams) -> tuple[float, float]:
+    """(C_f, C_r) [N/rad] of the plant's axles at static load, from its tyre model's slope at alpha = 0."""
+    from scenarios.tyre_mf import MagicFormula
+
+    tyre = MagicFormula.from_params(plant.tyre)
+    stiffness = []
+    for axle_load in plant.chassis.static_axle_loads_n:
+        fz = 0.5 * axle_load
+        fy_plus = tyre.forces_scalar(0.0, _SLOPE_STEP_RAD, fz, 1.0)[1]
+        fy_minus = tyre.forces_scalar(0.0, -_SLOPE_STEP_RAD, fz, 1.0)[1]
+        stiffness.append(2.0 * abs(fy_plus - fy_minus) / (2 * _SLOPE_STEP_RAD))
+    return stiffness[0], stiffness[1]
+
+
+@cache
+def prediction_vehicle(mu: float, plant: PlantParams | None = None) -> VehicleParams:
+    """`VehicleParams` of the prediction model for the plant vehicle on a road of friction mu."""
+    plant = plant or PlantParams()
+    ch = plant.chassis
+    c_f, c_r = axle_cornering_stiffness_npr(plant)
+    return VehicleParams(mass_kg=ch.mass_kg, yaw_inertia_kgm2=ch.yaw_inertia_kgm2, lf_m=ch.lf_m, lr_m=ch.lr_m,
+                         cog_height_m=ch.cog_height_m, cornering_stiffness_front_npr=c_f,
+                         cornering_stiffness_rear_npr=c_r, mu=mu, drag_coeff_kgpm=ch.drag_coeff_kgpm)
