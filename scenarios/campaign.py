@@ -56,7 +56,7 @@ def aggregate_table(rows: list[dict[str, Any]]) -> str:
         n = len(group)
         count = {k: sum(bool(r.get(k)) for r in group) for k in ("success", "collision", "loss_of_control",
                                                                   "off_road")}
-        clear = np.array([r["min_clearance_m"] if r["min_clearance_m"] is not None else np.nan for r in group])
+        clear = np.array([np.nan if r["min_clearance_m"] is None else r["min_clearance_m"] for r in group])
         beta = np.array([r["max_abs_sideslip_deg"] for r in group])
         solve = [r["solve_ms"] for r in group]
         lines.append(
