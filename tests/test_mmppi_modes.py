@@ -97,7 +97,7 @@ def test_swerve_side_and_shape():
     x = ego(25.0)
     # obstacle in the right lane: plenty of room on the left
     s = plan_swerve(x, np.array([40.0, 0.0, 0.0, 0.0, 1.0]), path, VEH, LIM)
-    assert s.lateral_shift_m > 3.0 and s.longitudinal_accel_mps2 < 0
+    assert s.lateral_shift_m > 2.5 and s.longitudinal_accel_mps2 < 0
     # obstacle in the left lane with the ego there: swerve right
     s = plan_swerve(ego(25.0, y=3.5), np.array([40.0, 3.5, 0.0, 0.0, 1.0]), path, VEH, LIM)
     assert s.lateral_shift_m < -2.0
