@@ -23,6 +23,10 @@ import string
 from collections.abc import Callable
 from dataclasses import dataclass
 
+#: float32 range: largest finite value and smallest denormal.
+FLT_MAX = 3.4028234663852886e38
+FLT_TRUE_MIN = 1.401298464324817e-45
+
 DIALECTS = ("c", "cuda")
 DTYPES = ("float64", "float32")
 
@@ -120,6 +124,13 @@ class Style:
         value = float(value)
         if math.isnan(value):
             return self._special("nan")
+        if self.single and value != 0.0:
+            # NVRTC rejects float literals outside the float range ("floating constant is out of range"):
+            # write what the conversion to float gives, a signed zero or a signed infinity.
+            if abs(value) > FLT_MAX:
+                value = math.copysign(math.inf, value)
+            elif abs(value) < FLT_TRUE_MIN / 2:
+                value = math.copysign(0.0, value)
         if math.isinf(value):
             return ("-" if value < 0 else "") + self._special("inf")
         text = repr(value)

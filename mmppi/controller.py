@@ -44,7 +44,7 @@ from mmppi.modes import (
 from mmppi.plan import ModeResult, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import ControllerSettings
-from mmppi.weights import effective_sample_size, importance_weights
+from mmppi.weights import GpuModeWeights, effective_sample_size, importance_weights
 from model.layout import ParamLayout
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
@@ -94,6 +94,7 @@ class _SamplingController:
         self.u_lo, self.u_hi = self._dev(-hi), self._dev(hi)
         self.sigma = np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])
         self._groups: dict[tuple[int, ...], Any] = {}
+        self._gpu_weights: GpuModeWeights | None = None
         self._warned_slots = False
         self.reset()
 
@@ -174,6 +175,10 @@ class _SamplingController:
         t = time.perf_counter()
         T, K = s.horizon, s.samples
         u_flat = res.u_used.reshape(T * NU, K)
+        if xp is not np:  # two fused kernels and one copy instead of a dozen small ones and syncs
+            per_mode = self._gpu_weighting(res.cost, counts, u_flat)
+            timings["weights"] = 1e3 * (time.perf_counter() - t)
+            return per_mode, res
         per_mode, start = [], 0
         for n in counts:
             sl = slice(start, start + n)
@@ -186,6 +191,19 @@ class _SamplingController:
             per_mode.append((w, rho, effective_sample_size(w), mean, sl))
         timings["weights"] = 1e3 * (time.perf_counter() - t)
         return per_mode, res
+
+    def _gpu_weighting(self, costs: Any, counts: list[int], u_flat: Any) -> list:
+        if self._gpu_weights is None:
+            self._gpu_weights = GpuModeWeights(self.settings.dtype)
+        w, rho, ess, means = self._gpu_weights(costs, counts, self.settings.temperature, u_flat)
+        per_mode, start = [], 0
+        for i, n in enumerate(counts):
+            sl = slice(start, start + n)
+            start += n
+            finite = np.isfinite(rho[i])
+            per_mode.append((w[sl], float(rho[i]), float(ess[i]), means[i].reshape(-1, NU), sl)
+                            if finite else None)
+        return per_mode
 
     def _reroll(self, x: np.ndarray, seqs: list[Any], p_nominal: np.ndarray, plot_u: Any = None):
         """Noise-free rollouts of `seqs` (+ the plot samples' inputs) under the nominal weights.
@@ -362,7 +380,7 @@ class MultiModalMPPI(_SamplingController):
         finite = np.isfinite(cost)
         if not finite.any():
             return self._fallback(x, "every mode mean has a non-finite cost", t0)
-        means_h = [self._host(m).astype(float) for m in mode_means]
+        means_h = list(self._host(xp.stack(mode_means)).astype(float))  # one copy for all modes
         u_plan, x_plan, plan_cost, alpha = self.combine(x, means_h, cost, traj, p)
         timings["combine"] = 1e3 * (time.perf_counter() - t)
         results, j = [], 0

@@ -105,11 +105,16 @@ class _Sampler:
             raise ValueError(f"out must be {self.dtype} of shape {(self.horizon, self.nu, total)}, "
                              f"got {out.dtype} {out.shape}")
         col = 0
+        extra = self._prepare(len(counts))
         for g, n in enumerate(counts):
             if n:
-                self._fill(g, n, out, col)
+                self._fill(g, n, out, col, None if extra is None else extra[g])
             col += n
         return out
+
+    def _prepare(self, groups: int) -> Any:
+        """Per-call data shared by the groups' fills (None: nothing)."""
+        return None
 
 
 class SobolSampler(_Sampler):
@@ -124,11 +129,15 @@ class SobolSampler(_Sampler):
         base = sobol_base(self.dim, self.n_base, seed)
         self.base = self.xp.asarray(base)
 
-    def _fill(self, group: int, n: int, out: Any, col0: int) -> None:
+    def _prepare(self, groups: int) -> Any:
+        """Fresh digital shifts (groups, D): one draw and, on the GPU, one host-to-device copy per call."""
+        shifts = self.rng.integers(0, 2**32, size=(groups, self.dim), dtype=np.uint32)
+        return self.xp.asarray(shifts) if self.backend == "cuda" else shifts
+
+    def _fill(self, group: int, n: int, out: Any, col0: int, shift: Any) -> None:
         if n > self.n_base:
             raise ValueError(f"{n} samples in one mode but the Sobol table holds {self.n_base} "
                              "(raise max_block)")
-        shift = self.rng.integers(0, 2**32, size=self.dim, dtype=np.uint32)
         K = out.shape[2]
         if self.backend == "c":
             lib = _c_library(self.dtype)
@@ -142,7 +151,7 @@ class SobolSampler(_Sampler):
             block = 128
             kernel(((n + block - 1) // block, self.dim), (block,),
                    (self.base, np.int32(self.n_base), np.int32(self.dim), np.int32(self.nu), np.int32(n),
-                    cp.asarray(shift), self.sigma, out, np.int32(K), np.int32(col0)))
+                    cp.ascontiguousarray(shift), self.sigma, out, np.int32(K), np.int32(col0)))
         else:  # numpy reference (tests): same mapping through scipy's exact inverse CDF
             from scipy.special import ndtri
 
@@ -160,7 +169,7 @@ class GaussianSampler(_Sampler):
         self._calls = 0
         self._seed = int(seed) & 0xFFFFFFFF
 
-    def _fill(self, group: int, n: int, out: Any, col0: int) -> None:
+    def _fill(self, group: int, n: int, out: Any, col0: int, extra: Any = None) -> None:
         self._calls += 1
         key = np.uint32((self._seed * 0x9E3779B1 + self._calls * 0x85EBCA77) & 0xFFFFFFFF)
         K = out.shape[2]

@@ -207,3 +207,13 @@ def nvcc_ptx(source: str, path) -> str:
     )
     assert proc.returncode == 0, f"nvcc failed on {path}:\n{proc.stderr}"
     return ptx.read_text()
+
+
+def test_float32_literals_outside_the_float_range():
+    """NVRTC rejects out-of-range float literals: they are written as the float conversion gives them."""
+    from codegen.ops import Style
+
+    s = Style("cuda", "float32")
+    assert s.lit(1e-300) == "0.0f" and s.lit(-1e-300) == "(-0.0f)"
+    assert s.lit(1e300) == s.lit(float("inf")) and s.lit(1e-40) == "1e-40f"
+    assert Style("c", "float64").lit(1e-300) == "1e-300"

@@ -61,3 +61,22 @@ def test_controller_cuda_agrees_with_c_statistically(cp, cls):
     # same algorithm, different random numbers: the plans' costs agree within their seed-to-seed spread
     spread = max(np.ptp(costs["c"]), np.ptp(costs["cuda"]), 0.05 * costs["c"].mean())
     assert abs(costs["c"].mean() - costs["cuda"].mean()) <= 2 * spread, costs
+
+
+def test_gpu_mode_weights_match_cpu(cp):
+    from mmppi.weights import GpuModeWeights, effective_sample_size, importance_weights
+
+    rng = np.random.default_rng(0)
+    counts = [1040, 520, 520, 520]
+    costs = rng.uniform(100, 400, sum(counts)).astype(np.float32)
+    costs[5], costs[1100] = np.nan, np.inf
+    u = rng.normal(size=(100, sum(counts))).astype(np.float32)
+    w, rho, ess, means = GpuModeWeights("float32")(cp.asarray(costs), counts, 10.0, cp.asarray(u))
+    start = 0
+    for i, n in enumerate(counts):
+        sl = slice(start, start + n)
+        start += n
+        w_ref, rho_ref = importance_weights(costs[sl].astype(float), 10.0)
+        np.testing.assert_allclose(cp.asnumpy(w[sl]), w_ref, rtol=1e-4, atol=1e-7)
+        assert rho[i] == pytest.approx(rho_ref) and ess[i] == pytest.approx(effective_sample_size(w_ref), rel=1e-4)
+        np.testing.assert_allclose(cp.asnumpy(means[i]), u[:, sl] @ w_ref, rtol=1e-4, atol=1e-5)

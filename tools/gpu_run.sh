@@ -15,3 +15,5 @@ echo "== cuda tests"; python3 -m pytest -q -p no:cacheprovider tests/test_codege
   2>&1 | tee "$OUT/pytest_cuda.txt" | tail -25
 echo "== bench"; python3 -m scenarios.cli bench --backend cuda --backend c --controller all --repeats 50 --json \
   > "$OUT/bench.json" 2> "$OUT/bench.err"; echo "rc=$?"; tail -c 2500 "$OUT/bench.json"; tail -5 "$OUT/bench.err"
+echo "== variants"; python3 tools/gpu_variants.py build/gpu_bundle > "$OUT/variants.jsonl" 2> "$OUT/variants.err"; echo "rc=$?"
+cat "$OUT/variants.jsonl"; tail -3 "$OUT/variants.err"
