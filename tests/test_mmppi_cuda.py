@@ -78,5 +78,6 @@ def test_gpu_mode_weights_match_cpu(cp):
         start += n
         w_ref, rho_ref = importance_weights(costs[sl].astype(float), 10.0)
         np.testing.assert_allclose(cp.asnumpy(w[sl]), w_ref, rtol=1e-4, atol=1e-7)
-        assert rho[i] == pytest.approx(rho_ref) and ess[i] == pytest.approx(effective_sample_size(w_ref), rel=1e-4)
+        assert rho[i] == pytest.approx(rho_ref)
+        assert ess[i] == pytest.approx(effective_sample_size(w_ref), rel=1e-4)
         np.testing.assert_allclose(cp.asnumpy(means[i]), u[:, sl] @ w_ref, rtol=1e-4, atol=1e-5)

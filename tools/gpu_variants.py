@@ -17,7 +17,8 @@ args = [data[n] for n in names]
 out = []
 for label, opts in [("default", ("--std=c++14",)),
                     ("fast-math", ("--std=c++14", "--use_fast_math")),
-                    ("ftz+approx-div-sqrt", ("--std=c++14", "-ftz=true", "-prec-div=false", "-prec-sqrt=false"))]:
+                    ("ftz+approx-div-sqrt",
+                     ("--std=c++14", "-ftz=true", "-prec-div=false", "-prec-sqrt=false"))]:
     bc.NVRTC_OPTIONS = opts
     for block in (32, 64, 128):
         ev = codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=int(data["horizon"]))
