@@ -76,8 +76,37 @@ def load(name_or_path: str) -> Scenario:
     path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
     if not path.is_file():
         raise ValueError(f"unknown scenario {name_or_path!r}; built-in: {', '.join(available())}")
-    with open(path, "rb") as fh:
-        d = tomllib.load(fh)
+    try:
+        with open(path, "rb") as fh:
+            d = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: not valid TOML: {err}") from err
+    try:
+        return _from_dict(d, path)
+    except (TypeError, ValueError, KeyError) as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
+def _number(d: dict, key: str, default: float | None = None, positive: bool = True) -> float:
+    if key not in d and default is None:
+        raise ValueError(f"missing field {key!r}")
+    value = d.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"field {key!r} = {value!r} must be a finite number")
+    if positive and value <= 0:
+        raise ValueError(f"field {key!r} = {value!r} must be > 0")
+    return float(value)
+
+
+def _from_dict(d: dict, path: Path) -> Scenario:
+    known = {"name", "description", "mu", "speed_mps", "duration_s", "goal_s_m", "road", "reveal",
+             "obstacles", "occluders", "facts", "ego_y_m"}
+    unknown = set(d) - known
+    if unknown:
+        raise ValueError(f"unknown field(s) {sorted(unknown)}; known: {sorted(known)}")
+    mu = _number(d, "mu")
+    if mu > 3:
+        raise ValueError(f"field 'mu' = {mu} must be <= 3")
     road = d.get("road", {})
     pieces = [tuple(p) for p in road.get("pieces", [[1000.0, 0.0]])]
     ref = ReferencePath.from_pieces(pieces, left_edge_m=road.get("left_edge_m", 5.25),
@@ -86,11 +115,11 @@ def load(name_or_path: str) -> Scenario:
     try:
         obstacles = tuple(Obstacle(**o) for o in d.get("obstacles", []))
     except TypeError as err:
-        raise ValueError(f"{path}: bad obstacle entry: {err}") from err
+        raise ValueError(f"bad [[obstacles]] entry: {err}") from err
     return Scenario(
-        name=d.get("name", path.stem), description=d.get("description", ""), mu=float(d["mu"]),
-        speed_mps=float(d["speed_mps"]), duration_s=float(d.get("duration_s", 10.0)),
-        goal_s_m=float(d.get("goal_s_m", math.inf)), path=ref, obstacles=obstacles,
+        name=d.get("name", path.stem), description=d.get("description", ""), mu=mu,
+        speed_mps=_number(d, "speed_mps"), duration_s=_number(d, "duration_s", 10.0),
+        goal_s_m=_number(d, "goal_s_m", math.inf), path=ref, obstacles=obstacles,
         reveal=reveal.get("kind", "ttc"), reveal_ttc_s=float(reveal.get("ttc_s", 2.0)),
         reveal_distance_m=float(reveal.get("distance_m", 60.0)),
         occluders=tuple(np.asarray(o["polygon"], float) for o in d.get("occluders", [])),

@@ -29,12 +29,12 @@ import numpy as np
 from model.params import Limits, VehicleParams
 from model.vehicle import NX, State
 from scenarios.catalog import Scenario
-from scenarios.world import EGO_LENGTH_M, EGO_WIDTH_M, box_corners, point_polygon_distance
+from scenarios.metrics import StopDetector, clearance_m
+from scenarios.metrics import off_road as is_off_road
 
 PLANT_DT_S = 1e-3
 CONTROL_DT_S = 0.05
 CHECK_EVERY = 5  # plant steps between collision / off-road checks
-STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
 SIDESLIP_MIN_SPEED_MPS = 2.0
 TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
                 "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
@@ -95,12 +95,6 @@ def make_plant(kind: str, scenario: Scenario) -> Any:
     raise ValueError(f"unknown plant {kind!r}; choose double-track or commonroad-std")
 
 
-def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.ndarray, float]:
-    c, s = math.cos(psi), math.sin(psi)
-    offs = np.array([veh.ego_offset_front_m, veh.ego_offset_rear_m])
-    return np.stack([x + offs * c, y + offs * s], axis=1), veh.ego_radius_m
-
-
 def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
                     samples: int = 2600, plant: str = "double-track", latency: bool = False,
                     noise_std: float = 0.0, progress: Any = None, settings: Any = None) -> RunResult:
@@ -122,8 +116,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     theta = 0.0
     rows: list[list[float]] = []
     plans_xy, rollouts_xy, rollout_modes, selected = [], [], [], []
-    events: dict[str, float] = {}
-    min_clear, off_road, collision, stopped_since = math.inf, False, False, None
+    events: dict[str, Any] = {}
+    min_clear, off_road, collision, stop = math.inf, False, False, StopDetector()
     reveal_step, solve_ms, modes_count = None, [], Counter()
     end_reason = "timeout"
     wall0 = time.perf_counter()
@@ -163,21 +157,24 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
                 u = plan.u_applied
             cmd_steer = float(np.clip(cmd_steer + u[0] * PLANT_DT_S, -lim.max_steer_rad, lim.max_steer_rad))
             cmd_ax = float(np.clip(cmd_ax + u[1] * PLANT_DT_S, lim.min_accel_mps2, lim.max_accel_mps2))
-            sim.step(cmd_steer, cmd_ax)
+            try:
+                sim.step(cmd_steer, cmd_ax)
+                if not math.isfinite(sim.state.x_m + sim.state.vx_mps + sim.state.psi_rad):
+                    raise FloatingPointError("non-finite plant state")
+            except Exception as err:  # noqa: BLE001 - a plant failure ends the run, which still reports
+                end_reason, events["plant_failure"] = "plant_failure", f"{type(err).__name__}: {err}"
+                break
             if j % CHECK_EVERY == CHECK_EVERY - 1:
                 st = sim.state
-                centres, radius = ego_circles(st.x_m, st.y_m, st.psi_rad, veh)
-                for ob in scenario.obstacles:
-                    gap = float(point_polygon_distance(centres, ob.polygon(st.t_s)).min()) - radius
-                    min_clear = min(min_clear, gap)
-                    if gap < 0 and not collision:
-                        collision, events["collision_s"] = True, st.t_s
-                corners = box_corners(np.array([st.x_m, st.y_m]), st.psi_rad, EGO_LENGTH_M, EGO_WIDTH_M)
-                s_here = path.project(st.x_m, st.y_m, theta)
-                offsets = [path.lateral_offset(cx, cy, s_here) for cx, cy in corners]
-                if (max(offsets) > path.left_edge_m or min(offsets) < path.right_edge_m) and not off_road:
+                gap = clearance_m(st.x_m, st.y_m, st.psi_rad, st.t_s, scenario.obstacles, veh)
+                min_clear = min(min_clear, gap)
+                if gap < 0 and not collision:
+                    collision, events["collision_s"] = True, st.t_s
+                if not off_road and is_off_road(st.x_m, st.y_m, st.psi_rad, path, theta):
                     off_road, events["off_road_s"] = True, st.t_s
         st = sim.state
+        if end_reason == "plant_failure":
+            break
         if sim.loss_of_control is not None:
             end_reason, events["loss_of_control_s"] = "loss_of_control", sim.loss_of_control
             break
@@ -188,9 +185,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
             end_reason = "goal"
             break
         speed = math.hypot(st.vx_mps, st.vy_mps)
-        stopped_since = (stopped_since if stopped_since is not None else st.t_s) if speed < STOP_SPEED_MPS \
-            else None
-        if stopped_since is not None and st.t_s - stopped_since >= STOP_HOLD_S:
+        if stop.update(st.t_s, speed):
             end_reason = "stopped"
             break
         if progress and (k + 1) % 20 == 0:

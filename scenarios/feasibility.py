@@ -27,8 +27,8 @@ import numpy as np
 
 from model.params import Limits, VehicleParams
 from scenarios.catalog import Scenario
-from scenarios.closed_loop import CONTROL_DT_S, ego_circles
-from scenarios.world import point_polygon_distance
+from scenarios.closed_loop import CONTROL_DT_S
+from scenarios.metrics import clearance_m
 
 ACTIONS = ("brake", "hold", "accel", "evade", "swerve")
 EVADE_STEPS = 80
@@ -84,11 +84,9 @@ def probe(scenario: Scenario, action: str, duration_s: float | None = None) -> P
         plant.step(steer, cmd)
         if i % 5 == 4:
             st = plant.state
-            centres, radius = ego_circles(st.x_m, st.y_m, st.psi_rad, veh)
-            for ob in scenario.obstacles:
-                gap = float(point_polygon_distance(centres, ob.polygon(st.t_s)).min()) - radius
-                clearance = min(clearance, gap)
-                collision |= gap < 0
+            gap = clearance_m(st.x_m, st.y_m, st.psi_rad, st.t_s, scenario.obstacles, veh)
+            clearance = min(clearance, gap)
+            collision |= gap < 0
     st = plant.state
     return ProbeOutcome(action, collision, clearance, st.speed_mps < 0.1, react_at, st.x_m,
                         plant.loss_of_control is not None)

@@ -1,0 +1,89 @@
+"""Metrics on crafted states and traces; scenario-file and plant failures are reported, not raised."""
+
+import math
+
+import numpy as np
+import pytest
+
+from model import ReferencePath, VehicleParams
+from scenarios import catalog
+from scenarios.closed_loop import run_closed_loop
+from scenarios.metrics import STOP_HOLD_S, StopDetector, clearance_m, off_road
+from scenarios.world import Obstacle
+
+VEH = VehicleParams()
+
+
+def test_clearance_and_collision_on_crafted_poses():
+    box = Obstacle("box", 20.0, 0.0, length_m=2.0, width_m=2.0)
+    reach = VEH.ego_offset_front_m + VEH.ego_radius_m  # front circle's reach ahead of the CoG
+    assert clearance_m(20.0 - 1.0 - reach - 0.5, 0.0, 0.0, 0.0, [box], VEH) == pytest.approx(0.5)
+    assert clearance_m(20.0 - 1.0 - reach + 0.2, 0.0, 0.0, 0.0, [box], VEH) < 0  # overlap: collision
+    long_box = Obstacle("long", 20.0, 0.0, length_m=6.0, width_m=2.0)
+    beside = 1.0 + VEH.ego_radius_m + 0.3  # passing beside it (both circle centres over it), 0.3 m gap
+    assert clearance_m(20.0, beside, 0.0, 0.0, [long_box], VEH) == pytest.approx(0.3)
+    moving = Obstacle("m", 0.0, 10.0, vy_mps=-5.0, start_s=1.0)
+    assert clearance_m(0.0, 0.0, 0.0, 0.5, [moving], VEH) > 7  # not yet moving
+    assert clearance_m(0.0, 0.0, 0.0, 3.0, [moving], VEH) < 0  # arrived
+    assert clearance_m(0.0, 0.0, 0.0, 0.0, [], VEH) == math.inf
+
+
+def test_off_road_uses_the_body_corners():
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    half_w = 0.805
+    assert not off_road(50.0, -1.75 + half_w + 0.01, 0.0, path, 50.0)
+    assert off_road(50.0, -1.75 + half_w - 0.01, 0.0, path, 50.0)
+    assert off_road(50.0, 4.0, 0.5, path, 50.0)  # yawed: a corner pokes out on the left
+
+
+def test_stop_detector_on_a_crafted_trace():
+    det = StopDetector()
+    t = np.arange(0, 3, 0.05)
+    speed = np.where(t < 1.0, 5.0, np.where(t < 1.2, 0.05, np.where(t < 1.5, 0.3, 0.0)))
+    stopped_at = next(ti for ti, v in zip(t, speed, strict=True) if det.update(ti, v))
+    assert stopped_at == pytest.approx(1.5 + STOP_HOLD_S, abs=0.051)  # the short dip did not count
+
+
+def test_bad_scenario_file_names_file_field_and_value(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nmu = -0.5\nspeed_mps = 10.0\n')
+    with pytest.raises(ValueError, match=r"bad\.toml.*'mu' = -0\.5"):
+        catalog.load(str(bad))
+    bad.write_text('name = "x"\nmu = 0.5\n')
+    with pytest.raises(ValueError, match="missing field 'speed_mps'"):
+        catalog.load(str(bad))
+    bad.write_text('mu = 0.5\nspeed_mps = 10\n[[obstacles]]\nname = "o"\nx_m = 1\ny_m = 0\nlength_m = -1\n')
+    with pytest.raises(ValueError, match="length_m"):
+        catalog.load(str(bad))
+    bad.write_text("mu = = 1")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        catalog.load(str(bad))
+    with pytest.raises(ValueError, match="dlc-ttc2.0"):  # an unknown name lists the known ones
+        catalog.load("no-such-scenario")
+
+
+class _FailingPlant:
+    """Wraps the real plant and raises after a few hundred steps (a broken plant)."""
+
+    def __init__(self, plant):
+        self.plant, self.steps = plant, 0
+
+    def __getattr__(self, name):
+        return getattr(self.plant, name)
+
+    def step(self, *args):
+        self.steps += 1
+        if self.steps > 300:
+            raise RuntimeError("tyre model blew up")
+        self.plant.step(*args)
+
+
+def test_plant_failure_is_recorded_and_the_run_reports(monkeypatch):
+    import scenarios.closed_loop as cl
+
+    real = cl.make_plant
+    monkeypatch.setattr(cl, "make_plant", lambda kind, scn: _FailingPlant(real(kind, scn)))
+    res = run_closed_loop(catalog.load("curve"), "mppi", samples=64)
+    s = res.summary
+    assert s["end"] == "plant_failure" and not s["success"]
+    assert "tyre model blew up" in s["events"]["plant_failure"]
