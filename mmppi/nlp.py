@@ -1,0 +1,270 @@
+"""NLP MPC baseline: multiple shooting on the smooth model cost, solved by IPOPT (or FATROP).
+
+The problem (`mmppi.nlp_problem`) is built once, parametric in the initial state and the parameter vector
+`p` of `model.layout`, and solved every control step warm-started from the previous solution shifted one
+step (primal and dual). A failed solve (infeasible, iteration or time limit, non-finite) gives the
+previous plan shifted, flagged `fallback=True` with the solver's status; without a previous plan, maximum
+braking with the steering held. The step returns the same `Plan` as the MPPI controllers. See docs/nlp.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mmppi.modes import braking_limit_mps2, keep_most_critical, longitudinal_mode, most_critical, shifted
+from mmppi.nlp_problem import make_solver, transcribe
+from mmppi.plan import ModeResult, Plan
+from mmppi.settings import ControllerSettings
+from model.layout import ParamLayout
+from model.params import CostWeights, Limits, VehicleParams
+from model.path import ReferencePath
+from model.vehicle import NU, NX, State
+
+SOLVERS = ("ipopt", "fatrop")
+#: iterations per solve when `NLPSettings.max_iter` is None
+DEFAULT_ITERATIONS = {"ipopt": 100, "fatrop": 100}
+#: IPOPT / FATROP return statuses that count as a solution (besides stats["success"])
+ACCEPTED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class NLPSettings:
+    """Settings of `NLPController`'s solver (units in the names).
+
+    solver: "ipopt" (interior point, the reference) or "fatrop" (structure-exploiting interior point for
+        optimal control; penalties only, `hard_obstacles=False`; prints its log whatever print_level).
+    max_iter: iterations per solve; None: 100.
+    max_wall_time_s, max_cpu_time_s: time limit of one solve (IPOPT's own limits; fatrop has none: a solve
+        that took longer than max_wall_time_s is treated as failed); inf: none.
+    tol, acceptable_tol: convergence tolerances (IPOPT `tol`, `acceptable_tol`; FATROP `tol` only).
+    print_level: solver output, 0 quiet (IPOPT 0..12).
+    warm_start: start from the previous solution shifted; warm_start_duals: its multipliers too.
+    hard_obstacles: no overlap of an ego circle with an obstacle as hard constraints (besides the cost's
+        safety-distance penalty); False: the obstacles are penalties only (docs/nlp.md).
+    """
+
+    solver: str = "ipopt"
+    max_iter: int | None = None
+    max_wall_time_s: float = 1.0
+    max_cpu_time_s: float = math.inf
+    tol: float = 1e-6
+    acceptable_tol: float = 1e-4
+    print_level: int = 0
+    warm_start: bool = True
+    warm_start_duals: bool = True
+    hard_obstacles: bool = True
+
+    def __post_init__(self) -> None:
+        def bad(name: str, rule: str) -> ValueError:
+            return ValueError(f"NLPSettings.{name} = {getattr(self, name)!r}: must be {rule}")
+
+        if self.solver not in SOLVERS:
+            raise bad("solver", f"one of {SOLVERS}")
+        it = self.max_iter
+        if it is not None and (not isinstance(it, int) or isinstance(it, bool) or it < 1):
+            raise bad("max_iter", "None or an integer >= 1")
+        for name in ("max_wall_time_s", "max_cpu_time_s", "tol", "acceptable_tol"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and not isinstance(value, bool) and value > 0
+                    and not math.isnan(value)):
+                raise bad(name, "a number > 0 (inf allowed for the time limits)")
+        for name in ("tol", "acceptable_tol"):
+            if not math.isfinite(getattr(self, name)):
+                raise bad(name, "finite")
+        if not isinstance(self.print_level, int) or not 0 <= self.print_level <= 12:
+            raise bad("print_level", "an integer in [0, 12]")
+        for name in ("warm_start", "warm_start_duals", "hard_obstacles"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "a bool")
+        if self.solver == "fatrop" and self.hard_obstacles:
+            # FATROP's structure detection rejects the stage-wise collision inequalities (docs/nlp.md)
+            raise bad("hard_obstacles", "False with solver 'fatrop'")
+
+    @property
+    def iterations(self) -> int:
+        return DEFAULT_ITERATIONS[self.solver] if self.max_iter is None else self.max_iter
+
+    def replace(self, **changes: Any) -> NLPSettings:
+        return dataclasses.replace(self, **changes)
+
+
+def _shift_rows(a: np.ndarray) -> np.ndarray:
+    """Rows shifted one up, the last repeated (stage-wise warm start of states, inputs, multipliers)."""
+    return np.concatenate([a[1:], a[-1:]], axis=0)
+
+
+class NLPController:
+    """Multiple-shooting NLP MPC on the smooth model cost (module docstring); `step` as the MPPI ones."""
+
+    name = "nlp"
+
+    def __init__(self, settings: ControllerSettings | None = None, vehicle: VehicleParams | None = None,
+                 limits: Limits | None = None, weights: CostWeights | None = None,
+                 path: ReferencePath | None = None, v_ref_mps: float = 20.0,
+                 nlp: NLPSettings | None = None) -> None:
+        self.settings = s = settings or ControllerSettings()
+        self.nlp_settings = nlp or NLPSettings()
+        self.vehicle, self.limits = vehicle or VehicleParams(), limits or Limits()
+        self.weights = weights or CostWeights()
+        self.path, self.v_ref_mps = path or ReferencePath.straight(), float(v_ref_mps)
+        self.layout = ParamLayout(n_obstacles=s.n_obstacles, n_path_segments=s.n_path_segments)
+        self.problem = tr = transcribe(s.horizon, s.n_obstacles, s.n_path_segments,
+                                          self.nlp_settings.hard_obstacles)
+        self.solver = make_solver(tr, self.nlp_settings)
+        hi = np.array([self.limits.max_steer_rate_radps, self.limits.max_jerk_mps3])
+        self.u_lo, self.u_hi = -hi, hi
+        self.lbw, self.ubw = np.full(tr.n_w, -np.inf), np.full(tr.n_w, np.inf)
+        self.lbw[tr.iu], self.ubw[tr.iu] = -hi, hi
+        self._warned_slots = False
+        self.reset()
+
+    def reset(self, u_init: np.ndarray | None = None) -> None:
+        """Forget the previous solution (none, or the given (T, nu) input sequence as the next guess)."""
+        T = self.settings.horizon
+        self.u_last = None if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
+        self.x_last: np.ndarray | None = None
+        self.lam_w: np.ndarray | None = None
+        self.lam_g: np.ndarray | None = None
+        self.solved_last = False
+
+    # --- parameters, guesses, fallback --------------------------------------------------------------
+    def _params(self, x: np.ndarray, obstacles: np.ndarray, path: ReferencePath | None,
+                v_ref_mps: float | None) -> tuple[np.ndarray, np.ndarray]:
+        if path is not None:
+            self.path = path
+        if v_ref_mps is not None:
+            self.v_ref_mps = float(v_ref_mps)
+        obs, dropped = keep_most_critical(x, obstacles, self.layout.n_obstacles)
+        if dropped and not self._warned_slots:
+            warnings.warn(f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} slots; "
+                          "keeping the most critical by TCPA", stacklevel=3)
+            self._warned_slots = True
+        p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights, path=self.path,
+                             obstacles=obs, v_ref_mps=self.v_ref_mps, dt_s=self.settings.dt_s)
+        return p, obs
+
+    def _braking(self, x: np.ndarray) -> np.ndarray:
+        xs = np.zeros(NX)
+        xs[State.AX] = x[State.AX] if np.isfinite(x[State.AX]) else 0.0
+        return longitudinal_mode(xs, braking_limit_mps2(self.vehicle, self.limits), self.settings.horizon,
+                                 self.settings.dt_s, self.limits)
+
+    def _fallback_inputs(self, x: np.ndarray, shift: bool) -> np.ndarray:
+        """The previous plan shifted (or as it is), else maximum braking with the steering held."""
+        if self.u_last is None:
+            return self._braking(x)
+        return shifted(self.u_last) if shift else self.u_last.copy()
+
+    def _guess(self, x: np.ndarray, p: np.ndarray, shift: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Initial point w0 and (if kept) multipliers: the previous solution shifted, x_0 = the new state."""
+        tr, ns = self.problem, self.nlp_settings
+        if ns.warm_start and self.x_last is not None and self.u_last is not None:
+            X, U = self.x_last.copy(), self.u_last.copy()
+            if shift:
+                X_end, _ = tr.roll(X[-1], U[-1:].repeat(tr.horizon, 0), p)  # one step past the old end
+                X, U = _shift_rows(X), _shift_rows(U)
+                X[-1] = X_end[1]
+            X[0] = x
+            duals: dict[str, np.ndarray] = {}
+            if ns.warm_start_duals and self.lam_g is not None and self.solved_last:
+                lam_g, lam_h, lam_u = self.lam_g[tr.ig], self.lam_g[tr.ih], self.lam_w[tr.iu]
+                if shift:
+                    lam_g, lam_u = _shift_rows(lam_g), _shift_rows(lam_u)
+                    lam_h = _shift_rows(lam_h) if lam_h.size else lam_h
+                lg, lw = np.zeros(tr.n_g), np.zeros(tr.n_w)
+                lg[tr.ig], lg[tr.ih], lw[tr.iu] = lam_g, lam_h, lam_u
+                duals = {"lam_g0": lg, "lam_x0": lw}
+            return tr.pack(X, U), duals
+        U = np.zeros((tr.horizon, NU)) if self.u_last is None or not ns.warm_start else self.u_last
+        X, _ = tr.roll(x, U, p)
+        if not np.all(np.isfinite(X)):
+            X = np.repeat(x[None, :], tr.horizon + 1, axis=0)
+        return tr.pack(X, U), {}
+
+    def _plan(self, x: np.ndarray, obs: np.ndarray, U: np.ndarray, X: np.ndarray, cost: float,
+              fallback: bool, status: str, timings: dict[str, float], t0: float) -> Plan:
+        s = self.settings
+        U = np.clip(U, self.u_lo, self.u_hi)
+        self.u_last, self.x_last = U, X
+        enc = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s) if len(obs) else None
+        mode = ModeResult("nlp", True, 0, U, X, cost, cost, 0.0 if fallback else 1.0, float("nan"))
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        return Plan(u_applied=U[0].copy(), u_plan=U, x_plan=X, cost=cost, modes=(mode,),
+                    selected="fallback" if fallback else "nlp",
+                    rollouts=np.zeros((0, s.horizon + 1, NX)), rollout_modes=np.zeros(0, int),
+                    fallback=fallback, status=status, timings_ms=timings,
+                    critical_obstacle=None if enc is None else enc.index,
+                    tcpa_s=math.inf if enc is None else enc.tcpa_s)
+
+    def _fallback(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray | None, status: str, shift: bool,
+                  timings: dict[str, float], t0: float) -> Plan:
+        U = np.clip(self._fallback_inputs(x, shift), self.u_lo, self.u_hi)
+        X, cost = np.full((self.settings.horizon + 1, NX), np.nan), float("nan")
+        if p is not None and np.all(np.isfinite(x)):
+            X, cost = self.problem.roll(x, U, p)
+        self.lam_w = self.lam_g = None
+        self.solved_last = False
+        plan = self._plan(x, obs, U, X, cost, True, status, timings, t0)
+        if not np.all(np.isfinite(X)):
+            self.x_last = None  # no usable primal guess: the next solve starts from a rollout
+        return plan
+
+    # --- the control step ---------------------------------------------------------------------------
+    def step(self, x: np.ndarray, obstacles: Any = (), path: ReferencePath | None = None,
+             v_ref_mps: float | None = None, shift: bool = True) -> Plan:
+        """One control step from state x (nx,) with perceived obstacles (n, 5) `(x, y, vx, vy, radius)`.
+
+        `shift=False` re-solves from the last solution unshifted (a further solve at the same time).
+        """
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (NX,):
+            raise ValueError(f"state must have shape ({NX},) = [X, Y, psi, vx, vy, r, theta, delta, ax], "
+                             f"got {x.shape}")
+        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+        if not np.all(np.isfinite(x)):
+            return self._fallback(x, np.zeros((0, 5)), None, "non-finite state", shift, timings, t0)
+        p, obs = self._params(x, obstacles, path, v_ref_mps)
+        w0, duals = self._guess(x, p, shift)
+        timings["setup"] = 1e3 * (time.perf_counter() - t0)
+        t = time.perf_counter()
+        try:
+            res = self.solver(x0=w0, p=np.r_[x, p], lbx=self.lbw, ubx=self.ubw, lbg=self.problem.lbg,
+                              ubg=self.problem.ubg, **duals)
+            stats = self.solver.stats()
+        except RuntimeError as err:  # never raise inside the control loop for a solver error
+            timings["solve"] = 1e3 * (time.perf_counter() - t)
+            return self._fallback(x, obs, p, f"solver error: {err}", shift, timings, t0)
+        timings["solve"] = 1e3 * (time.perf_counter() - t)
+        status, ok = self._status(stats, timings["solve"])
+        w = np.asarray(res["x"]).ravel()
+        cost = float(res["f"])
+        if ok and not (np.all(np.isfinite(w)) and math.isfinite(cost)):
+            status, ok = "non-finite solution", False
+        if not ok:
+            return self._fallback(x, obs, p, status, shift, timings, t0)
+        X, U = self.problem.unpack(w)
+        self.lam_w, self.lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
+        self.solved_last = True
+        timings["iterations"] = float(stats.get("iter_count", float("nan")))
+        return self._plan(x, obs, U, X, cost, False, status, timings, t0)
+
+    def _status(self, stats: dict[str, Any], solve_ms: float) -> tuple[str, bool]:
+        """(the solver's return status, whether the result counts as a solution)."""
+        ns = self.nlp_settings
+        status = str(stats.get("return_status", "unknown"))
+        ok = bool(stats.get("success")) or status in ACCEPTED_STATUS
+        if ok and ns.solver != "ipopt" and solve_ms > 1e3 * ns.max_wall_time_s:
+            status, ok = f"{status}; time limit exceeded ({solve_ms:.1f} ms)", False
+        return status, ok
+
+
+__all__ = ["NLPController", "NLPSettings", "SOLVERS"]
