@@ -132,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="several controllers on one scenario, side by side")
     _add_run_options(p)
-    p.add_argument("--controllers", default="mmppi,mppi", help="comma-separated (mmppi,mppi,nlp)")
+    p.add_argument("--controllers", default="mmppi,mppi,nlp", help="comma-separated (mmppi,mppi,nlp)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demo", help="MMPPI vs MPPI on the four reference scenarios (what `make demo` runs)")
