@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from typing import Any
 
 import numpy as np
@@ -36,7 +35,6 @@ from mmppi.modes import (
     acceleration_limit_mps2,
     braking_limit_mps2,
     evasive_mode,
-    keep_most_critical,
     longitudinal_mode,
     most_critical,
     shifted,
@@ -44,11 +42,11 @@ from mmppi.modes import (
 from mmppi.plan import ModeResult, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import ControllerSettings
+from mmppi.task import ControllerTask
 from mmppi.weights import GpuModeWeights, effective_sample_size, importance_weights
-from model.layout import ParamLayout
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
-from model.vehicle import NU, NX, Input, State
+from model.vehicle import NU, NX, Input
 
 
 def default_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
@@ -66,7 +64,7 @@ def default_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
     }
 
 
-class _SamplingController:
+class _SamplingController(ControllerTask):
     """Shared machinery: parameters, evaluator, buffers, rollouts, weighting, re-rolls, fallback."""
 
     name = "base"
@@ -75,14 +73,11 @@ class _SamplingController:
                  limits: Limits | None = None, weights: CostWeights | None = None,
                  path: ReferencePath | None = None, v_ref_mps: float = 20.0,
                  mode_weights: dict[str, CostWeights] | None = None, evaluator: Any = None) -> None:
-        self.settings = s = settings or ControllerSettings()
-        self.vehicle, self.limits = vehicle or VehicleParams(), limits or Limits()
-        self.weights = weights or CostWeights()
+        super().__init__(settings, vehicle, limits, weights, path, v_ref_mps)
+        s = self.settings
         self.mode_weights = mode_weights or default_mode_weights(self.weights)
         if set(self.mode_weights) != set(MODES):
             raise ValueError(f"mode_weights needs exactly the modes {MODES}, got {sorted(self.mode_weights)}")
-        self.path, self.v_ref_mps = path or ReferencePath.straight(), float(v_ref_mps)
-        self.layout = ParamLayout(n_obstacles=s.n_obstacles, n_path_segments=s.n_path_segments)
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
                                                  s.n_path_segments, s.threads)
         self.xp = np
@@ -90,12 +85,10 @@ class _SamplingController:
             import cupy as cp
 
             self.xp = cp
-        hi = np.array([self.limits.max_steer_rate_radps, self.limits.max_jerk_mps3])
-        self.u_lo, self.u_hi = self._dev(-hi), self._dev(hi)
+        self.u_lo, self.u_hi = self._dev(-self.rate_limits), self._dev(self.rate_limits)
         self.sigma = np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])
         self._groups: dict[tuple[int, ...], Any] = {}
         self._gpu_weights: GpuModeWeights | None = None
-        self._warned_slots = False
         self.reset()
 
     # --- small helpers ------------------------------------------------------------------------------
@@ -121,29 +114,6 @@ class _SamplingController:
         if counts not in self._groups:
             self._groups[counts] = self.xp.asarray(np.repeat(np.arange(len(counts), dtype=np.int32), counts))
         return self._groups[counts]
-
-    def _params(self, x: np.ndarray, obstacles: np.ndarray, path: ReferencePath | None,
-                v_ref_mps: float | None) -> tuple[np.ndarray, np.ndarray]:
-        """Nominal `p` and the obstacle rows it holds (at most the slot count, most critical kept)."""
-        if path is not None:
-            self.path = path
-        if v_ref_mps is not None:
-            self.v_ref_mps = float(v_ref_mps)
-        obs, dropped = keep_most_critical(x, obstacles, self.layout.n_obstacles)
-        if dropped and not self._warned_slots:
-            warnings.warn(f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} slots; "
-                          "keeping the most critical by TCPA", stacklevel=3)
-            self._warned_slots = True
-        p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights, path=self.path,
-                             obstacles=obs, v_ref_mps=self.v_ref_mps, dt_s=self.settings.dt_s)
-        return p, obs
-
-    def _braking_sequence(self, x: np.ndarray) -> np.ndarray:
-        ax = x[State.AX] if np.isfinite(x[State.AX]) else 0.0
-        xs = np.zeros(NX)
-        xs[State.AX] = ax
-        return longitudinal_mode(xs, braking_limit_mps2(self.vehicle, self.limits), self.settings.horizon,
-                                 self.settings.dt_s, self.limits)
 
     def _fallback(self, x: np.ndarray, why: str, t0: float) -> Plan:
         """Maximum braking with the steering held, flagged; the next prior is that braking sequence."""

@@ -12,20 +12,19 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mmppi.modes import braking_limit_mps2, keep_most_critical, longitudinal_mode, most_critical, shifted
+from mmppi.modes import most_critical, shifted
 from mmppi.nlp_problem import make_solver, transcribe
 from mmppi.plan import ModeResult, Plan
 from mmppi.settings import ControllerSettings
-from model.layout import ParamLayout
+from mmppi.task import ControllerTask
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
-from model.vehicle import NU, NX, State
+from model.vehicle import NU, NX
 
 SOLVERS = ("ipopt", "fatrop")
 #: iterations per solve when `NLPSettings.max_iter` is None
@@ -100,7 +99,7 @@ def _shift_rows(a: np.ndarray) -> np.ndarray:
     return np.concatenate([a[1:], a[-1:]], axis=0)
 
 
-class NLPController:
+class NLPController(ControllerTask):
     """Multiple-shooting NLP MPC on the smooth model cost (module docstring); `step` as the MPPI ones."""
 
     name = "nlp"
@@ -109,20 +108,16 @@ class NLPController:
                  limits: Limits | None = None, weights: CostWeights | None = None,
                  path: ReferencePath | None = None, v_ref_mps: float = 20.0,
                  nlp: NLPSettings | None = None) -> None:
-        self.settings = s = settings or ControllerSettings()
+        super().__init__(settings, vehicle, limits, weights, path, v_ref_mps)
+        s = self.settings
         self.nlp_settings = nlp or NLPSettings()
-        self.vehicle, self.limits = vehicle or VehicleParams(), limits or Limits()
-        self.weights = weights or CostWeights()
-        self.path, self.v_ref_mps = path or ReferencePath.straight(), float(v_ref_mps)
-        self.layout = ParamLayout(n_obstacles=s.n_obstacles, n_path_segments=s.n_path_segments)
         self.problem = tr = transcribe(s.horizon, s.n_obstacles, s.n_path_segments,
                                           self.nlp_settings.hard_obstacles)
         self.solver = make_solver(tr, self.nlp_settings)
-        hi = np.array([self.limits.max_steer_rate_radps, self.limits.max_jerk_mps3])
+        hi = self.rate_limits
         self.u_lo, self.u_hi = -hi, hi
         self.lbw, self.ubw = np.full(tr.n_w, -np.inf), np.full(tr.n_w, np.inf)
         self.lbw[tr.iu], self.ubw[tr.iu] = -hi, hi
-        self._warned_slots = False
         self.reset()
 
     def reset(self, u_init: np.ndarray | None = None) -> None:
@@ -135,31 +130,10 @@ class NLPController:
         self.solved_last = False
 
     # --- parameters, guesses, fallback --------------------------------------------------------------
-    def _params(self, x: np.ndarray, obstacles: np.ndarray, path: ReferencePath | None,
-                v_ref_mps: float | None) -> tuple[np.ndarray, np.ndarray]:
-        if path is not None:
-            self.path = path
-        if v_ref_mps is not None:
-            self.v_ref_mps = float(v_ref_mps)
-        obs, dropped = keep_most_critical(x, obstacles, self.layout.n_obstacles)
-        if dropped and not self._warned_slots:
-            warnings.warn(f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} slots; "
-                          "keeping the most critical by TCPA", stacklevel=3)
-            self._warned_slots = True
-        p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights, path=self.path,
-                             obstacles=obs, v_ref_mps=self.v_ref_mps, dt_s=self.settings.dt_s)
-        return p, obs
-
-    def _braking(self, x: np.ndarray) -> np.ndarray:
-        xs = np.zeros(NX)
-        xs[State.AX] = x[State.AX] if np.isfinite(x[State.AX]) else 0.0
-        return longitudinal_mode(xs, braking_limit_mps2(self.vehicle, self.limits), self.settings.horizon,
-                                 self.settings.dt_s, self.limits)
-
     def _fallback_inputs(self, x: np.ndarray, shift: bool) -> np.ndarray:
         """The previous plan shifted (or as it is), else maximum braking with the steering held."""
         if self.u_last is None:
-            return self._braking(x)
+            return self._braking_sequence(x)
         return shifted(self.u_last) if shift else self.u_last.copy()
 
     def _guess(self, x: np.ndarray, p: np.ndarray, shift: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
