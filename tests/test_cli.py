@@ -1,0 +1,47 @@
+"""The `mmppi` command line end to end (small sample counts so it stays fast)."""
+
+import json
+
+import pytest
+
+from scenarios.cli import main
+
+
+def test_scenarios_and_info(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    assert "dlc-ttc2.0" in out and "occlusion" in out and "curve" in out
+    assert main(["info"]) == 0
+    assert "p has" in capsys.readouterr().out
+
+
+def test_codegen_check_passes():
+    assert main(["codegen", "--check"]) == 0
+
+
+def test_run_and_compare_write_their_files(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "curve", "--samples", "64", "--speed", "15", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"] == "curve" and summary["samples"] == 64
+    assert (out / "snapshots.png").stat().st_size > 10_000 and (out / "trace.npz").exists()
+    cmp_dir = tmp_path / "cmp"
+    assert main(["compare", "curve", "--controllers", "mmppi,mppi", "--samples", "64", "--speed", "15",
+                 "--out", str(cmp_dir)]) == 0
+    assert (cmp_dir / "compare.png").exists() and (cmp_dir / "mppi" / "summary.json").exists()
+    assert "->" in capsys.readouterr().out  # the result line of each run is printed
+
+
+def test_bad_input_is_a_clear_error(capsys):
+    assert main(["run", "no-such-scenario"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
+    assert main(["run", "curve", "--mu", "-1"]) == 2
+    assert "--mu" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "curve", "--controller", "pid"])
+
+
+def test_bench_controller_step_json(capsys):
+    assert main(["bench", "--controller", "mmppi", "--samples", "256", "--repeats", "3", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["results"][0]["name"].startswith("mmppi-c") and report["results"][0]["median_ms"] > 0
