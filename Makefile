@@ -30,3 +30,6 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) results build *.egg-info
+
+codegen-check: $(STAMP)
+	$(BIN)/mmppi codegen --check
