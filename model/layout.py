@@ -5,7 +5,7 @@ pre-generated kernels. Blocks, in order (sizes for `n_obstacles` = N_o, `n_path_
 
 | block       | size        | contents                                                             |
 |-------------|-------------|----------------------------------------------------------------------|
-| `vehicle`   | 14          | `VehicleParams` fields, declaration order                            |
+| `vehicle`   | 15          | `VehicleParams` fields, declaration order                            |
 | `limits`    | 11          | `Limits` fields, declaration order                                   |
 | `weights`   | 13          | `CostWeights` fields, declaration order (one vector per mode)        |
 | `reference` | 2           | `v_ref_mps` (target speed), `dt_s` (prediction step)                 |

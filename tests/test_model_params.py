@@ -86,3 +86,12 @@ def test_layout_errors_state_expected_layout():
         layout.pack(obstacles=[[0, 0, 0, 0, 1], [1, 1, 0, 0, 1]])
     with pytest.raises(ValueError, match="segments"):
         layout.pack(path=ReferencePath.from_pieces([(10, 0)] * 5))
+
+
+def test_layout_table_in_the_docs_matches_the_code():
+    from pathlib import Path
+
+    layout = ParamLayout()
+    doc = (Path(__file__).parents[1] / "docs" / "model.md").read_text()
+    for name, size in layout.blocks[:5]:  # the fixed-size blocks
+        assert f"| `{name}` | {size} |" in doc, name
