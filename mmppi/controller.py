@@ -126,9 +126,12 @@ class _SamplingController(ControllerTask):
                     fallback=True, status=why, timings_ms={"total": 1e3 * (time.perf_counter() - t0)})
 
     # --- the sampling core --------------------------------------------------------------------------
-    def _sample_and_weight(self, x: np.ndarray, means: list[np.ndarray], names: list[str], p_rows: np.ndarray,
+    def _sample_and_weight(self, x: np.ndarray, means: list[np.ndarray], p_rows: np.ndarray,
                            counts: list[int], sampler: Any, timings: dict[str, float]):
-        """One rollout call for all modes; per mode (weights, rho, ESS, weighted mean). None if all fail."""
+        """One rollout call for all modes (mean sequences, parameter rows and sample counts per mode).
+
+        Returns (per mode: (weights, rho, ESS, weighted mean (T, nu), sample slice) or None when all its
+        costs are non-finite; the rollout result)."""
         xp, s = self.xp, self.settings
         t = time.perf_counter()
         eps = sampler.sample(counts, out=self._eps)
@@ -260,7 +263,7 @@ class MPPI(_SamplingController):
         p, _ = self._params(x, obstacles, path, v_ref_mps)
         counts = [self.settings.samples]
         prior = self.prior()
-        per_mode, res = self._sample_and_weight(x, [prior], ["prior"], p[None, :], counts, self.sampler,
+        per_mode, res = self._sample_and_weight(x, [prior], p[None, :], counts, self.sampler,
                                                 timings)
         if per_mode[0] is None:
             return self._fallback(x, "every rollout cost is non-finite", t0)
@@ -336,7 +339,7 @@ class MultiModalMPPI(_SamplingController):
         names = [m for m in MODES if m in means]
         counts = [c for c, a in zip(counts_all, active, strict=True) if a]
         p_rows = np.stack([self.layout.with_weights(p, self.mode_weights[m]) for m in names])
-        per_mode, res = self._sample_and_weight(x, [means[m] for m in names], names, p_rows, counts,
+        per_mode, res = self._sample_and_weight(x, [means[m] for m in names], p_rows, counts,
                                                 self.sampler, timings)
         ok = [i for i, r in enumerate(per_mode) if r is not None]
         if not ok:
