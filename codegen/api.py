@@ -59,6 +59,7 @@ def compile_rollout(
     dtype: str = "float32",
     threads: int | None = None,
     parallelization: str = "serial",
+    fast_math: bool = False,
 ) -> Any:
     """Rollout evaluator for a step function.
 
@@ -69,6 +70,7 @@ def compile_rollout(
         dtype: ``"float32"`` (default) or ``"float64"``.
         threads: OpenMP threads (``c``), worker threads (``casadi`` with ``parallelization="thread"``).
         parallelization: ``casadi`` only: ``Function.map`` mode, ``"serial"`` or ``"thread"``.
+        fast_math: ``cuda`` only: compile with NVRTC's fast-math options (opt-in, less accurate).
 
     Returns:
         ``ev(x0, u_mean, eps, group, p, u_lo, u_hi, want_u=False, want_traj=False, out=None)
@@ -83,7 +85,7 @@ def compile_rollout(
     from codegen.sources import generate_rollout_sources
 
     return _from_sources(
-        generate_rollout_sources(step_fn, (dtype,), (backend,)), backend, dtype, horizon, threads
+        generate_rollout_sources(step_fn, (dtype,), (backend,)), backend, dtype, horizon, threads, fast_math
     )
 
 
@@ -93,6 +95,7 @@ def load_rollout(
     dtype: str = "float32",
     horizon: int = 50,
     threads: int | None = None,
+    fast_math: bool = False,
 ) -> Any:
     """Rollout evaluator from pre-generated sources — no CasADi import.
 
@@ -102,16 +105,18 @@ def load_rollout(
         dtype: a precision present in the sources.
         horizon: T (the kernels take it at run time; the evaluator checks shapes against it).
         threads: OpenMP threads for ``c``.
+        fast_math: ``cuda`` only: NVRTC fast-math (opt-in, less accurate).
     """
     _check(backend, dtype)
     if backend == "casadi":
         raise ValueError("load_rollout: the casadi backend needs the step function; use compile_rollout")
     sources = source if isinstance(source, RolloutSources) else read_rollout_sources(source)
-    return _from_sources(sources, backend, dtype, horizon, threads)
+    return _from_sources(sources, backend, dtype, horizon, threads, fast_math)
 
 
 def _from_sources(
-    sources: RolloutSources, backend: str, dtype: str, horizon: int, threads: int | None
+    sources: RolloutSources, backend: str, dtype: str, horizon: int, threads: int | None,
+    fast_math: bool = False,
 ) -> Any:
     text = sources.source(backend, dtype)
     if backend == "c":
@@ -120,4 +125,4 @@ def _from_sources(
         return CRollout(text, sources.spec, dtype, horizon, threads)
     from codegen.backend_cuda import CudaRollout
 
-    return CudaRollout(text, sources.spec, dtype, horizon)
+    return CudaRollout(text, sources.spec, dtype, horizon, fast_math=fast_math)

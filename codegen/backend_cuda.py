@@ -23,9 +23,13 @@ from codegen.arrays import (
 from codegen.build import CompileError, atomic_write, cache_dir, source_hash
 from codegen.emit import Signature
 
-#: NVRTC options. No fast-math: it flushes denormals and approximates sin/exp, and the results must match
-#: the C backend and CasADi.
+#: NVRTC options. No fast-math by default: it flushes denormals and approximates sin/exp, and the results
+#: must match the C backend and CasADi.
 NVRTC_OPTIONS = ("--std=c++14",)
+#: Opt-in (`fast_math=True`): hardware approximations of sin/cos/exp/log/div/sqrt and flushed denormals.
+#: Measured on an H100 for the vehicle step (K = 2600, T = 50): 3.1x faster, worst float32 rollout cost
+#: error 5.8e-5 against the float64 reference (BENCHMARKS.md).
+FAST_MATH_OPTIONS = ("--use_fast_math",)
 
 
 class CudaUnavailableError(RuntimeError):
@@ -50,7 +54,7 @@ def require_cupy() -> Any:
     return cupy
 
 
-def load_module(source: str, kernel: str, stem: str) -> Any:
+def load_module(source: str, kernel: str, stem: str, fast_math: bool = False) -> Any:
     """Compile ``source`` with NVRTC and return CuPy function ``kernel``.
 
     The source is also written to the build cache so that a compile error can name a file to look at.
@@ -61,7 +65,8 @@ def load_module(source: str, kernel: str, stem: str) -> Any:
     if not path.exists():
         atomic_write(path, source)
     try:
-        module = cupy.RawModule(code=source, options=NVRTC_OPTIONS)
+        options = NVRTC_OPTIONS + (FAST_MATH_OPTIONS if fast_math else ())
+        module = cupy.RawModule(code=source, options=options)
         return module.get_function(kernel)
     except Exception as err:
         if type(err).__name__ != "CompileException":
@@ -86,17 +91,21 @@ class CudaRollout:
         dtype: precision the source was generated for.
         horizon: T.
         block_threads: CUDA threads per block (None: chosen from K).
+        fast_math: compile with `FAST_MATH_OPTIONS` (opt-in; see there).
     """
 
     backend = "cuda"
 
     def __init__(
-        self, source: str, spec: dict[str, Any], dtype: str, horizon: int, block_threads: int | None = None
+        self, source: str, spec: dict[str, Any], dtype: str, horizon: int, block_threads: int | None = None,
+        fast_math: bool = False,
     ):
         self.cupy = require_cupy()
         self.spec, self.dtype, self.horizon, self.block_threads = spec, dtype, int(horizon), block_threads
         self.nx, self.nu, self.np = spec["nx"], spec["nu"], spec["np"]
-        self._kernel = load_module(source, f"{spec['kernel']}_rollout", f"{spec['kernel']}_rollout_{dtype}")
+        self.fast_math = bool(fast_math)
+        self._kernel = load_module(source, f"{spec['kernel']}_rollout", f"{spec['kernel']}_rollout_{dtype}",
+                                   self.fast_math)
 
     def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
         """Device output buffers for ``samples`` samples, to pass as ``out=`` on every call."""

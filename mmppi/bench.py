@@ -94,14 +94,15 @@ def rollout_bench(samples: int = 2600, horizon: int = 50, names: list[str] | Non
 
 
 def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon: int = 50,
-                     repeats: int = 30, warmup: int = 5) -> dict[str, Any]:
+                     repeats: int = 30, warmup: int = 5, fast_math: bool = False) -> dict[str, Any]:
     """Median / p99 wall time of one full `step()` of `kind` ('mmppi' or 'mppi'), and of its parts."""
     from mmppi.controller import MPPI, MultiModalMPPI
     from mmppi.settings import ControllerSettings
     from model.vehicle import NX, State
 
     cls = {"mmppi": MultiModalMPPI, "mppi": MPPI}[kind]
-    settings = ControllerSettings(samples=samples, horizon=horizon, backend=backend)
+    settings = ControllerSettings(samples=samples, horizon=horizon, backend=backend,
+                                  cuda_fast_math=fast_math and backend == "cuda")
     ctl = cls(settings, v_ref_mps=BENCH_SPEED_MPS)
     x = np.zeros(NX)
     x[State.VX] = BENCH_SPEED_MPS
@@ -117,14 +118,16 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
             for key, value in plan.timings_ms.items():
                 parts.setdefault(key, []).append(value)
     active = sum(m.active for m in plan.modes)
-    return {"name": f"{kind}-{backend}-{ctl.settings.dtype}-step", "samples": samples, "horizon": horizon,
+    suffix = "-fastmath" if settings.cuda_fast_math else ""
+    name = f"{kind}-{backend}-{ctl.settings.dtype}{suffix}-step"
+    return {"name": name, "samples": samples, "horizon": horizon,
             "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
             "repeats": repeats, "active_modes": active,
             "parts_median_ms": {k: float(np.median(v)) for k, v in parts.items()}}
 
 
 def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int = 2600, horizon: int = 50,
-              repeats: int = 30, verbose: bool = True) -> dict[str, Any]:
+              repeats: int = 30, verbose: bool = True, fast_math: bool = False) -> dict[str, Any]:
     """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}."""
     backends = backends or (["c", "cuda"] if gpu_name() else ["c"])
     results: list[dict[str, Any]] = []
@@ -143,7 +146,8 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                     continue
                 if verbose:
                     print(f"{ctl} control step on {backend} ...", flush=True)
-                results.append(controller_bench(ctl, backend, samples, horizon, repeats))
+                results.append(controller_bench(ctl, backend, samples, horizon, repeats,
+                                                fast_math=fast_math))
     report = {"machine": machine_info(), "results": results}
     if verbose:
         print(format_table(report))

@@ -79,7 +79,7 @@ class _SamplingController(ControllerTask):
         if set(self.mode_weights) != set(MODES):
             raise ValueError(f"mode_weights needs exactly the modes {MODES}, got {sorted(self.mode_weights)}")
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
-                                                 s.n_path_segments, s.threads)
+                                                 s.n_path_segments, s.threads, s.cuda_fast_math)
         self.xp = np
         if s.backend == "cuda":
             import cupy as cp

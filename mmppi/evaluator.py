@@ -45,7 +45,7 @@ def generate_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
 
 @cache
 def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int = 50, n_obstacles: int = 2,
-                      n_path_segments: int = 4, threads: int = 0) -> Any:
+                      n_path_segments: int = 4, threads: int = 0, fast_math: bool = False) -> Any:
     """Rollout evaluator `ev(x0, u_mean, eps, group, p, u_lo, u_hi, want_u, want_traj, out)` (see codegen).
 
     Cached per configuration: building a kernel takes seconds, calling it microseconds.
@@ -63,4 +63,5 @@ def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int =
         sources = codegen.read_rollout_sources(directory)
     else:
         sources = generate_sources(n_obstacles, n_path_segments)
-    return codegen.load_rollout(sources, backend=backend, dtype=dtype, horizon=horizon, threads=threads_arg)
+    return codegen.load_rollout(sources, backend=backend, dtype=dtype, horizon=horizon, threads=threads_arg,
+                                fast_math=fast_math and backend == "cuda")

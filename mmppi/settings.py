@@ -39,6 +39,7 @@ class ControllerSettings:
     n_path_segments: int = 4  # path segment slots of the model
     plot_rollouts: int = 24  # sampled rollouts per mode kept in the Plan for figures
     threads: int = 0  # OpenMP threads of the c backend (0: all cores)
+    cuda_fast_math: bool = False  # cuda backend: NVRTC fast math (3x faster rollouts, ~6e-5 cost error)
 
     def __post_init__(self) -> None:
         def bad(name: str, rule: str) -> ValueError:
@@ -70,6 +71,8 @@ class ControllerSettings:
             raise bad("dtype", f"one of {DTYPES}")
         if self.sampler not in SAMPLERS:
             raise bad("sampler", f"one of {SAMPLERS}")
+        if not isinstance(self.cuda_fast_math, bool):
+            raise bad("cuda_fast_math", "true or false")
         if self.samples < 2 * len(MODES):
             raise bad("samples", f">= {2 * len(MODES)}")
 

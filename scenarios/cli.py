@@ -89,7 +89,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from mmppi.bench import run_bench
 
     report = run_bench(kind=args.controller, backends=args.backend, samples=args.samples,
-                       horizon=args.horizon, repeats=args.repeats, verbose=not args.json)
+                       horizon=args.horizon, repeats=args.repeats, verbose=not args.json,
+                       fast_math=args.fast_math)
     if args.json:
         print(json.dumps(report, indent=2))
     return 0
@@ -157,6 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=2600)
     p.add_argument("--horizon", type=int, default=50)
     p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--fast-math", action="store_true", help="cuda: NVRTC fast math for the controller steps")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_bench)
     return parser

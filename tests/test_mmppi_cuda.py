@@ -81,3 +81,22 @@ def test_gpu_mode_weights_match_cpu(cp):
         assert rho[i] == pytest.approx(rho_ref)
         assert ess[i] == pytest.approx(effective_sample_size(w_ref), rel=1e-4)
         np.testing.assert_allclose(cp.asnumpy(means[i]), u[:, sl] @ w_ref, rtol=1e-4, atol=1e-5)
+
+
+def test_fast_math_rollout_and_controller(cp):
+    """Opt-in NVRTC fast math: float32 rollout costs stay within 1e-3 of the exact float32 kernel."""
+    from mmppi.evaluator import rollout_evaluator
+
+    exact = rollout_evaluator("cuda", "float32", 50)
+    fast = rollout_evaluator("cuda", "float32", 50, fast_math=True)
+    assert fast is not exact and fast.fast_math
+    rng = np.random.default_rng(1)
+    ctl = MultiModalMPPI(ControllerSettings(backend="cuda", cuda_fast_math=True), v_ref_mps=25.0)
+    p, _ = ctl._params(_ego(25.0), np.array([[45.0, 0.0, 0.0, 0.0, 1.0]]), None, None)
+    eps = cp.asarray(rng.normal(0, 1, (50, 2, 2600)) * np.array([0.1, 4.0])[None, :, None], cp.float32)
+    args = (_ego(25.0), np.zeros((1, 50, 2)), eps, np.zeros(2600, np.int32), p[None, :], ctl.u_lo, ctl.u_hi)
+    a, b = (cp.asnumpy(ev(*args).cost).astype(float) for ev in (exact, fast))
+    rel = np.abs(a - b) / np.maximum(np.abs(a), 1.0)
+    assert np.mean(rel < 1e-3) >= 0.99, rel.max()
+    plan = ctl.step(_ego(25.0), [[45.0, 0.0, 0.0, 0.0, 1.0]])
+    assert not plan.fallback and np.all(np.isfinite(plan.x_plan))
