@@ -89,6 +89,7 @@ class _SamplingController(ControllerTask):
         self.sigma = np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])
         self._groups: dict[tuple[int, ...], Any] = {}
         self._gpu_weights: GpuModeWeights | None = None
+        self._plot_cache: dict[tuple[int, ...], np.ndarray] = {}
         self.reset()
 
     # --- small helpers ------------------------------------------------------------------------------
@@ -199,6 +200,12 @@ class _SamplingController(ControllerTask):
         return cost[:n_seq], traj[:n_seq], traj[n_seq:]
 
     def _plot_indices(self, counts: list[int]) -> np.ndarray:
+        key = tuple(counts)
+        if key not in self._plot_cache:
+            self._plot_cache[key] = self._make_plot_indices(counts)
+        return self._plot_cache[key]
+
+    def _make_plot_indices(self, counts: list[int]) -> np.ndarray:
         idx, start = [], 0
         for n in counts:
             k = min(self.settings.plot_rollouts, n)

@@ -91,11 +91,15 @@ def shifted(u_prev: np.ndarray) -> np.ndarray:
 
 def jerk_to(ax0_mps2: float, target_mps2: float, steps: int, dt_s: float, max_jerk: float) -> np.ndarray:
     """(T,) jerk taking ax from ax0 to target as fast as |jerk| <= max_jerk allows, then holding it."""
-    jerk, ax = np.zeros(steps), float(ax0_mps2)
-    for k in range(steps):  # plain floats: this runs every control step, numpy scalars cost ~10x more
-        j = min(max((target_mps2 - ax) / dt_s, -max_jerk), max_jerk)
-        jerk[k] = j
-        ax += j * dt_s
+    # closed form of "full jerk until the last step, which lands exactly on the target, then hold"
+    jerk = np.zeros(steps)
+    gap, per_step = float(target_mps2) - float(ax0_mps2), max_jerk * dt_s
+    if gap == 0.0 or per_step <= 0.0:
+        return jerk
+    full = min(int(abs(gap) // per_step), steps)
+    jerk[:full] = math.copysign(max_jerk, gap)
+    if full < steps:
+        jerk[full] = (gap - math.copysign(full * per_step, gap)) / dt_s
     return jerk
 
 

@@ -37,7 +37,7 @@ class ControllerSettings:
     seed: int = 0
     n_obstacles: int = 2  # obstacle slots of the model
     n_path_segments: int = 4  # path segment slots of the model
-    plot_rollouts: int = 24  # sampled rollouts per mode kept in the Plan for figures
+    plot_rollouts: int = 16  # sampled rollouts per mode kept in the Plan for figures
     threads: int = 0  # OpenMP threads of the c backend (0: all cores)
     cuda_fast_math: bool = False  # cuda backend: NVRTC fast math (3x faster rollouts, ~6e-5 cost error)
 

@@ -105,7 +105,9 @@ def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False
     ind = {
         "steer_limit": [ca.fabs(delta) - lim.max_steer_rad],
         "accel_limit": [ax - lim.max_accel_mps2, lim.min_accel_mps2 - ax],
-        "sideslip_limit": [ca.fabs(sideslip_rad(x_next, floor)) - lim.max_sideslip_rad],
+        # the step indicator compares tangents (same result, no atan); the smooth one needs the angle
+        "sideslip_limit": [ca.fabs(sideslip_rad(x_next, floor)) - lim.max_sideslip_rad if smooth else
+                           ca.fabs(x_next[State.VY] / slip_speed(vx, floor)) - ca.tan(lim.max_sideslip_rad)],
         "yaw_rate_limit": [ca.fabs(r) - yaw_cap],
         "friction_limit": [friction_violation(tyres.fx_front_n, tyres.fz_front_n),
                            friction_violation(tyres.fx_rear_n, tyres.fz_rear_n)],

@@ -88,6 +88,22 @@ def max_lateral_force(mu: SX, fz_n: SX, fx_n: SX) -> SX:
     return ca.sqrt(smooth_max(cap_sq - fx_n**2, 0.0, FRICTION_CIRCLE_SMOOTHING * cap_sq))
 
 
+def fiala_from_slope(slope: SX, steer_rad: SX, c_alpha_npr: SX, fy_max_n: SX) -> SX:
+    """`fiala_lateral_force` of alpha = atan(slope) - steer, without evaluating atan or tan(alpha).
+
+    tan(atan(z) - d) = (z - tan d) / (1 + z tan d), whose denominator changes sign exactly where alpha
+    crosses +-pi/2 (for |d| < pi/2); there alpha has the sign of z. Saves two of the three transcendental
+    calls per axle (none at all for an unsteered axle, steer 0) — same values up to rounding.
+    """
+    t = ca.tan(steer_rad)
+    num, den = slope - t, 1 + slope * t
+    beyond = den <= 0
+    tan_a = num / ca.if_else(beyond, 1.0, den)
+    w = ca.if_else(beyond, 1.0, ca.fmin(c_alpha_npr * ca.fabs(tan_a) / (3 * fy_max_n), 1.0))
+    sign = ca.if_else(beyond, ca.sign(slope), ca.sign(num))
+    return -fy_max_n * sign * (w * (3.0 + w * (w - 3.0)))
+
+
 def fiala_lateral_force(alpha_rad: SX, c_alpha_npr: SX, fy_max_n: SX) -> SX:
     """Fiala lateral force [N] for slip angle alpha (sign convention F_y = -C alpha for small alpha).
 

@@ -34,7 +34,7 @@ import casadi as ca
 
 from model.params import VehicleParams
 from model.tyre import (
-    fiala_lateral_force,
+    fiala_from_slope,
     longitudinal_forces,
     max_lateral_force,
     normal_loads,
@@ -109,14 +109,15 @@ def tyre_state(x: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) 
     vx, vy, r = x[State.VX], x[State.VY], x[State.R]
     delta, ax = x[State.DELTA], x[State.AX]
     vxs = slip_speed(vx, floor_mps)
-    alpha_f = ca.atan((vy + veh.lf_m * r) / vxs) - delta
-    alpha_r = ca.atan((vy - veh.lr_m * r) / vxs)
+    slope_f, slope_r = (vy + veh.lf_m * r) / vxs, (vy - veh.lr_m * r) / vxs
+    alpha_f, alpha_r = ca.atan(slope_f) - delta, ca.atan(slope_r)  # for logging; not used by the forces
     loads = normal_loads(ax, veh)
     fxf, fxr = longitudinal_forces(ax, vx, veh, loads)
-    fyf = fiala_lateral_force(alpha_f, veh.cornering_stiffness_front_npr,
-                              max_lateral_force(veh.mu, loads.front_n, fxf))
-    fyr = fiala_lateral_force(alpha_r, veh.cornering_stiffness_rear_npr,
-                              max_lateral_force(veh.mu, loads.rear_n, fxr))
+    # same as fiala_lateral_force(alpha_f, ...), without atan/tan (see fiala_from_slope)
+    fyf = fiala_from_slope(slope_f, delta, veh.cornering_stiffness_front_npr,
+                           max_lateral_force(veh.mu, loads.front_n, fxf))
+    fyr = fiala_from_slope(slope_r, 0.0, veh.cornering_stiffness_rear_npr,
+                           max_lateral_force(veh.mu, loads.rear_n, fxr))
     return TyreState(alpha_f, alpha_r, fxf, fxr, fyf, fyr, loads.front_n, loads.rear_n)
 
 

@@ -7,6 +7,7 @@ from mmppi.modes import (
     acceleration_limit_mps2,
     braking_limit_mps2,
     evasive_mode,
+    jerk_to,
     keep_most_critical,
     longitudinal_mode,
     most_critical,
@@ -116,3 +117,12 @@ def test_evasive_mean_within_limits_and_moves_sideways():
     rows, x_end = _terms_along(u, x0)
     assert x_end[State.Y] > 2.0  # it did move to the left lane
     assert rows[:, TERMS.index("sideslip_limit")].sum() <= 2  # and stayed (almost) stable
+
+
+def test_jerk_to_reaches_the_target_as_fast_as_allowed():
+    for ax0, target in [(0.0, -9.0), (0.5, 3.0), (-2.0, -2.0), (1.0, 0.9)]:
+        j = jerk_to(ax0, target, 50, 0.05, 25.0)
+        ax = ax0 + np.cumsum(j) * 0.05
+        assert np.all(np.abs(j) <= 25.0 + 1e-12) and ax[-1] == pytest.approx(target)
+        first = int(np.argmax(np.isclose(ax, target))) if ax0 != target else 0
+        assert first == int(np.ceil(abs(target - ax0) / (25.0 * 0.05) - 1e-9)) - (1 if ax0 != target else 0)

@@ -126,3 +126,18 @@ def test_random_states_never_nan(xy, psi, vx, vy, r, theta, delta, ax, ddelta, j
     x = np.array([xy[0], xy[1], psi, vx, vy, r, theta, delta, ax])
     x_next, cost = _step(x, np.array([ddelta, jerk]), k, _p)
     assert np.all(np.isfinite(x_next)) and np.isfinite(cost) and cost >= 0
+
+
+def test_fiala_from_slope_equals_the_angle_form():
+    """The atan-free evaluation used by the model is the textbook Fiala curve of alpha = atan(z) - d."""
+    from model.tyre import fiala_from_slope
+
+    z, d, c, f = (ca.SX.sym(n) for n in "zdcf")
+    fast = ca.Function("fast", [z, d, c, f], [fiala_from_slope(z, d, c, f)])
+    ref = ca.Function("ref", [z, d, c, f], [fiala_lateral_force(ca.atan(z) - d, c, f)])
+    rng = np.random.default_rng(0)
+    zs = np.concatenate([rng.normal(0, 0.1, 3000), rng.normal(0, 5, 1000)])
+    ds = rng.uniform(-1.2, 1.2, zs.size)  # includes |alpha| > pi/2 (sliding while reversing)
+    cs, fs = rng.uniform(5e4, 2e5, zs.size), rng.uniform(50, 8000, zs.size)
+    got, want = np.asarray(fast(zs, ds, cs, fs)).ravel(), np.asarray(ref(zs, ds, cs, fs)).ravel()
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-6 * fs.max())
