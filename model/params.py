@@ -200,7 +200,9 @@ class CostWeights(_Params):
     friction_limit: float = 500.0  # indicator axle |Fx| > safety mu Fz (per axle, summed)
     low_speed: float = 200.0  # indicator vx < min speed
     obstacle: float = 2000.0  # (gap - D_safe)^2 inside the safety distance, per ego circle and obstacle
-    road_edge: float = 500.0  # (gap - D_safe)^2 inside the safety distance, per ego circle and edge
+    # (gap - D_safe)^2 inside the safety distance, per ego circle and edge; as heavy as the obstacle term
+    # (leaving the road is as bad as a collision; 500 let 2 of 28 runs clip an edge in a swerve)
+    road_edge: float = 2000.0
 
     def _validate(self) -> None:
         for name in self.field_names():
