@@ -1,4 +1,5 @@
-"""The `mmppi` command line (contract in ../shared/DESIGN.md)."""
+"""mmppi: Multi-Modal MPPI for collision avoidance at the limits of handling (closed-loop runs, comparisons,
+campaigns, benchmarks, code generation). See README.md."""
 
 from __future__ import annotations
 
