@@ -244,7 +244,7 @@ class _SamplingController(ControllerTask):
     def _finish(self, x: np.ndarray, u_plan: np.ndarray, x_plan: np.ndarray, cost: float,
                 modes: tuple[ModeResult, ...], selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray,
                 timings: dict[str, float], t0: float, encounter=None) -> Plan:
-        u_plan = np.clip(u_plan, self._host(self.u_lo), self._host(self.u_hi))
+        u_plan = np.clip(u_plan, -self.rate_limits, self.rate_limits)  # host copy: no device sync
         self.u_last = u_plan
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         return Plan(u_applied=u_plan[0].copy(), u_plan=u_plan, x_plan=x_plan, cost=cost, modes=modes,
