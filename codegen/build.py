@@ -2,22 +2,44 @@
 
 A build is keyed by the SHA-256 of (source text, compiler command, compiler version, host CPU flags): the
 flags include ``-march=native``, so a cache dir shared between different CPUs must not mix their builds.
-The cache dir is ``$MMPPI_CACHE_DIR`` or ``~/.cache/mmppi``.
+The cache dir is ``$MMPPI_CACHE_DIR`` or ``~/.cache/mmppi``. If that dir cannot be created or written, one
+warning names it and the process uses a private temporary dir (``tempfile.mkdtemp``, ``mmppi-cache-*``,
+removed at exit) instead for the rest of its builds.
+
+An entry ``<stem>_<key>.so`` comes with its source ``<stem>_<key>.c`` and a manifest ``<stem>_<key>.json``
+(``key``, ``size`` and ``sha256`` of the ``.so`` bytes, the compiler ``command``), written after the
+``.so`` is in place. A cached ``.so`` is used only if its manifest exists, parses and matches the file's
+size and SHA-256; otherwise (a truncated or partly written file, an entry from a version without
+manifests) it is rebuilt, never loaded, with a warning. A successful check is remembered per process,
+keyed by the stat (inode, mtime, size) of both files, so repeated builds of a cached kernel stay cheap.
 
 Writes are atomic: the compiler writes a uniquely named temporary file in the cache dir, which is then
-``os.replace``-d onto the final name. Two processes building the same kernel at once both succeed (each
-renames its own complete file; the last rename wins and both files are identical).
+``os.replace``-d onto the final name; the manifest is replaced the same way. A build holds an advisory lock
+on ``<stem>_<key>.lock`` (``flock``), so a second process building the same kernel waits, then finds the
+first one's verified entry and uses it; both succeed. Where locking is unavailable, both build and the
+last rename wins (the files are identical).
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import functools
 import hashlib
+import json
 import os
 import shutil
 import subprocess
 import tempfile
+import threading
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # not on Windows: builds there run unlocked (still atomic)
+    fcntl = None
 
 #: gcc flags for generated kernels. -fno-math-errno and -fno-trapping-math (instead of -ffast-math, which
 #: would assume no NaN/inf and break NaN propagation) let gcc vectorize libm calls and if-convert selects;
@@ -51,11 +73,50 @@ class CompileError(RuntimeError):
     """The compiler rejected a generated source; the message holds its output and the source's path."""
 
 
+#: Configured cache dirs found unwritable in this process -> the private temporary dir used instead.
+_fallback_dirs: dict[Path, Path] = {}
+_fallback_lock = threading.Lock()
+
+
 def cache_dir() -> Path:
-    """Per-user build cache directory (created if missing)."""
+    """Build cache directory: the configured one (created if missing), or this process's fallback for it.
+
+    The configured dir is ``$MMPPI_CACHE_DIR`` or ``~/.cache/mmppi``. If it cannot be created or written,
+    a private ``mmppi-cache-*`` temporary dir is made, announced with one warning, and returned from then on.
+    """
     path = Path(os.environ.get("MMPPI_CACHE_DIR") or Path.home() / ".cache" / "mmppi")
-    path.mkdir(parents=True, exist_ok=True)
+    with _fallback_lock:
+        if path in _fallback_dirs:
+            return _fallback_dirs[path]
+        try:
+            _check_writable(path)
+        except OSError as err:
+            _fallback_dirs[path] = _make_fallback_dir(path, err)
+            return _fallback_dirs[path]
     return path
+
+
+def _check_writable(path: Path) -> None:
+    """Create ``path`` if missing and create and delete a probe file in it; raise ``OSError`` on failure."""
+    # A real write, not os.access: access() checks the real (not effective) uid and can be wrong on
+    # network file systems that map or squash users on the server.
+    path.mkdir(parents=True, exist_ok=True)
+    fd, probe = tempfile.mkstemp(dir=path, prefix=".probe-", suffix=".tmp")
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _make_fallback_dir(unwritable: Path, err: OSError) -> Path:
+    """A fresh private cache dir (removed at exit), announced with a warning naming ``unwritable``."""
+    fallback = Path(tempfile.mkdtemp(prefix="mmppi-cache-"))
+    # Nothing else will ever find a randomly named cache, so keeping it would only leak disk space.
+    atexit.register(shutil.rmtree, fallback, ignore_errors=True)
+    warnings.warn(
+        f"build cache dir {unwritable} is not writable ({err}); using {fallback} for this process",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    return fallback
 
 
 def find_cc() -> str:
@@ -109,6 +170,8 @@ def atomic_write(path: Path, text: str) -> None:
 def build_shared_library(source: str, stem: str, flags: tuple[str, ...] = C_FLAGS) -> Path:
     """Compile C ``source`` into a shared library in the cache; return its path (cached when unchanged).
 
+    A cached library is returned only if it matches its manifest; a corrupt entry is rebuilt with a warning.
+
     Args:
         source: full C translation unit.
         stem: readable file-name prefix (the hash is appended).
@@ -122,11 +185,28 @@ def build_shared_library(source: str, stem: str, flags: tuple[str, ...] = C_FLAG
     key = source_hash(source, cc, _compiler_version(cc), _cpu_flags(), *flags, *C_LIBS)[:20]
     root = cache_dir()
     lib = root / f"{stem}_{key}.so"
-    if lib.exists():
+    if _entry_state(lib, key) == "ok":
         return lib
-    src = root / f"{stem}_{key}.c"
+    with _locked(root / f"{stem}_{key}.lock"):
+        # Another process may have completed the entry while this one waited for the lock.
+        state = _entry_state(lib, key)
+        if state == "ok":
+            return lib
+        if state == "corrupt":
+            warnings.warn(
+                f"build cache entry {lib} is corrupt (no manifest, or size or SHA-256 do not match it); "
+                "rebuilding it",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        _compile(cc, flags, source, root / f"{stem}_{key}.c", lib, key)
+    return lib
+
+
+def _compile(cc: str, flags: tuple[str, ...], source: str, src: Path, lib: Path, key: str) -> None:
+    """Write ``src``, compile it atomically onto ``lib``, then write ``lib``'s manifest atomically."""
     atomic_write(src, source)
-    fd, tmp = tempfile.mkstemp(dir=root, prefix=lib.name + ".", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=lib.parent, prefix=lib.name + ".", suffix=".tmp")
     os.close(fd)
     try:
         cmd = [cc, *flags, str(src), "-o", tmp, *C_LIBS]
@@ -136,11 +216,68 @@ def build_shared_library(source: str, stem: str, flags: tuple[str, ...] = C_FLAG
                 f"compiling generated source {src} failed (exit {proc.returncode}):\n"
                 f"$ {' '.join(cmd)}\n{proc.stderr.strip()}"
             )
+        data = Path(tmp).read_bytes()
         os.replace(tmp, lib)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return lib
+    manifest = {"key": key, "size": len(data), "sha256": hashlib.sha256(data).hexdigest(), "command": cmd}
+    atomic_write(_manifest_path(lib), json.dumps(manifest, indent=2) + "\n")
+
+
+def _manifest_path(lib: Path) -> Path:
+    """The manifest next to cached library ``lib``."""
+    return lib.with_suffix(".json")
+
+
+def _stat_signature(path: Path) -> tuple[int, int, int] | None:
+    """``(inode, mtime_ns, size)`` of ``path``, or None if it cannot be stat-ed."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def _entry_state(lib: Path, key: str) -> str:
+    """``"ok"``, ``"missing"`` (no library file) or ``"corrupt"`` (a library its manifest does not match)."""
+    lib_sig = _stat_signature(lib)
+    if lib_sig is None:
+        return "missing"
+    manifest_sig = _stat_signature(_manifest_path(lib))
+    return "ok" if _entry_verified(str(lib), key, lib_sig, manifest_sig) else "corrupt"
+
+
+@functools.cache
+def _entry_verified(
+    lib: str, key: str, lib_sig: tuple[int, int, int], manifest_sig: tuple[int, int, int] | None
+) -> bool:
+    """Whether ``lib``'s manifest exists, parses and matches ``key`` and the file's size and SHA-256."""
+    # Both files' stat signatures are in the cache key: replacing, truncating or rewriting either re-checks.
+    if manifest_sig is None:
+        return False
+    try:
+        manifest = json.loads(_manifest_path(Path(lib)).read_text())
+        data = Path(lib).read_bytes()
+    except (OSError, ValueError):
+        return False
+    return (
+        isinstance(manifest, dict)
+        and manifest.get("key") == key
+        and manifest.get("size") == len(data) == lib_sig[2]
+        and manifest.get("sha256") == hashlib.sha256(data).hexdigest()
+    )
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``path`` (created if missing) for the ``with`` block."""
+    with open(path, "a") as f:
+        if fcntl is not None:
+            # Some network file systems refuse flock; builds stay atomic without it, only not serialized.
+            with contextlib.suppress(OSError):
+                fcntl.flock(f, fcntl.LOCK_EX)
+        yield
 
 
 def vectorization_report(source: str, flags: tuple[str, ...] = C_FLAGS) -> str:

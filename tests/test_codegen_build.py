@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
+import json
 import os
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,6 +42,105 @@ def test_cache_is_keyed_by_source_and_reused(cache):
     mtime = a.stat().st_mtime_ns
     build.build_shared_library("int f(void) { return 1; }\n", "t")
     assert a.stat().st_mtime_ns == mtime  # not rebuilt
+
+
+ADD = "int add(int a, int b) { return a + b; }\n"
+
+
+def call_add(lib: Path, a: int, b: int) -> int:
+    """Load ``lib`` with ctypes and call its ``int add(int, int)``."""
+    add = ctypes.CDLL(str(lib)).add
+    add.argtypes = (ctypes.c_int, ctypes.c_int)
+    add.restype = ctypes.c_int
+    return add(a, b)
+
+
+def manifest_of(lib: Path) -> Path:
+    return lib.with_suffix(".json")
+
+
+def test_cache_entry_has_a_matching_manifest_and_hits_are_verified_once(cache):
+    lib = build.build_shared_library(ADD, "add")
+    manifest = json.loads(manifest_of(lib).read_text())
+    data = lib.read_bytes()
+    assert manifest["size"] == len(data) and manifest["sha256"] == hashlib.sha256(data).hexdigest()
+    assert lib.stem.endswith("_" + manifest["key"]) and str(lib.with_suffix(".c")) in manifest["command"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert build.build_shared_library(ADD, "add") == lib  # the first hit hashes the file
+        info = build._entry_verified.cache_info()
+        assert build.build_shared_library(ADD, "add") == lib
+        assert build.build_shared_library(ADD, "add") == lib
+    after = build._entry_verified.cache_info()
+    assert (after.misses, after.hits) == (info.misses, info.hits + 2)  # later hits are not re-hashed
+
+
+def test_truncated_library_is_rebuilt_with_a_warning_and_loads(cache):
+    lib = build.build_shared_library(ADD, "add")
+    size = lib.stat().st_size
+    with open(lib, "r+b") as f:
+        f.truncate(size // 3)  # loading this would SIGBUS the process
+    with pytest.warns(RuntimeWarning, match="corrupt.*rebuilding"):
+        again = build.build_shared_library(ADD, "add")
+    assert again == lib and lib.stat().st_size == size
+    assert call_add(lib, 2, 3) == 5
+
+
+def test_library_without_manifest_is_rebuilt_not_loaded(cache):
+    lib = build.build_shared_library(ADD, "add")
+    manifest_of(lib).unlink(missing_ok=True)  # as left by a version without manifests
+    inode = lib.stat().st_ino
+    with pytest.warns(RuntimeWarning, match="corrupt.*rebuilding"):
+        assert build.build_shared_library(ADD, "add") == lib
+    assert lib.stat().st_ino != inode and manifest_of(lib).exists()
+    assert call_add(lib, 40, 2) == 42
+
+
+def test_manifest_with_wrong_sha_triggers_a_rebuild(cache):
+    lib = build.build_shared_library(ADD, "add")
+    path = manifest_of(lib)
+    manifest = json.loads(path.read_text()) if path.exists() else {}
+    path.write_text(json.dumps({**manifest, "sha256": "0" * 64}))
+    inode = lib.stat().st_ino
+    with pytest.warns(RuntimeWarning, match="corrupt.*rebuilding"):
+        assert build.build_shared_library(ADD, "add") == lib
+    assert lib.stat().st_ino != inode
+    assert json.loads(path.read_text())["sha256"] == hashlib.sha256(lib.read_bytes()).hexdigest()
+    assert call_add(lib, -1, 1) == 0
+
+
+@pytest.mark.parametrize("how", ["below_a_file", "refuses_writes"])
+def test_unwritable_cache_dir_falls_back_to_a_private_temporary_dir(how, tmp_path, monkeypatch):
+    # Both ways work as root too, where a chmod 0o555 dir would still be writable.
+    if how == "below_a_file":
+        (tmp_path / "file").write_text("")
+        configured = tmp_path / "file" / "cache"  # cannot be created
+    else:
+        configured = tmp_path / "read-only"
+        configured.mkdir()
+        real_mkstemp = tempfile.mkstemp
+
+        def mkstemp(*args, dir=None, **kwargs):
+            if dir is not None and Path(dir) == configured:
+                raise PermissionError(13, "Permission denied", str(dir))
+            return real_mkstemp(*args, dir=dir, **kwargs)
+
+        monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    monkeypatch.setenv("MMPPI_CACHE_DIR", str(configured))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the fallback is made inside tmp_path
+    monkeypatch.setattr(build, "_fallback_dirs", {}, raising=False)
+    with pytest.warns(RuntimeWarning, match="not writable") as record:
+        lib = build.build_shared_library(ADD, "add")
+    fallback = lib.parent
+    assert fallback.name.startswith("mmppi-cache-") and fallback.parent == tmp_path
+    messages = [str(w.message) for w in record if "not writable" in str(w.message)]
+    assert len(messages) == 1 and str(configured) in messages[0] and str(fallback) in messages[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warned once; later builds go to the fallback silently
+        assert build.cache_dir() == fallback
+        assert build.build_shared_library("int one(void) { return 1; }\n", "one").parent == fallback
+    assert call_add(lib, 2, 2) == 4
+    assert not configured.exists() or not any(configured.iterdir())
 
 
 CHILD = textwrap.dedent(
