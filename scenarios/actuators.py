@@ -5,11 +5,13 @@
 The linear part is discretised exactly (zero-order hold on the command, matrix exponential computed once);
 after each step the rate and then the position are clipped (at a position limit the rate pointing outwards
 is zeroed), which is how a rate-limited servo with end stops behaves. The dead time is a FIFO of
-round(T_d / dt) commands. The command itself is clipped to [min, max] first.
+round(T_d / dt) commands. The command itself is clipped to [min, max] first; a non-finite command or reset
+value is a ValueError (clipping would pass NaN through and turn +-inf into a plausible end-stop command).
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -39,7 +41,10 @@ class SecondOrderActuator:
 
     def reset(self, value: float) -> None:
         """Settle at `value` (clipped to the limits): zero rate, dead-time buffer full of `value`."""
-        v = min(max(float(value), self.params.min_value), self.params.max_value)
+        v = float(value)
+        if not math.isfinite(v):
+            raise ValueError(f"SecondOrderActuator.reset: value = {value!r}: must be a finite number")
+        v = min(max(v, self.params.min_value), self.params.max_value)
         self.value = v
         self.rate = 0.0
         self._buffer: deque[float] = deque([v] * self.delay_steps)
@@ -47,7 +52,10 @@ class SecondOrderActuator:
     def step(self, command: float) -> float:
         """Advance one dt with `command` [unit]; returns the new output value."""
         p = self.params
-        u = min(max(float(command), p.min_value), p.max_value)
+        u = float(command)
+        if not math.isfinite(u):
+            raise ValueError(f"SecondOrderActuator.step: command = {command!r}: must be a finite number")
+        u = min(max(u, p.min_value), p.max_value)
         if self.delay_steps:
             self._buffer.append(u)
             u = self._buffer.popleft()

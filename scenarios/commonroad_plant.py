@@ -13,11 +13,14 @@ velocity and longitudinal acceleration. The wrapper:
   p_dx1, p_dy1 are set to mu (slip stiffnesses unchanged);
 * adds the double-track plant's ABS idea in its simplest form (the model has per-axle wheels but one
   acceleration input): the brake command is scaled down when the larger axle slip exceeds the tyre's peak
-  slip (`AbsParams`), else full braking locks the wheels;
+  slip (`AbsParams`, off below `ABS_MIN_SPEED_MPS`), else full braking locks the wheels; likewise traction
+  control scales a drive command on the driven axle's slip, at all speeds, else full throttle on a slippery
+  road spins the driven wheels up without bound;
 * fades a braking command to 0 below 0.1 m/s (the model's kinematic low-speed blend would otherwise reverse
   the car);
 * integrates with RK4 at dt_s (1 kHz) with sub-steps where the wheel-spin mode is stiff: its eigenvalue is
-  about R_w^2 p_kx1 F_z / (I_w max(v, 0.1)), so ceil(|lambda| dt / 2) sub-steps keep |lambda h| <= 2.
+  about R_w^2 p_kx1 F_z / (I_w max(v, 0.1)) (plus the traction control's gain while it acts), so
+  ceil(|lambda| dt / 2) sub-steps keep |lambda h| <= 2.
 
 The CommonRoad model's tyre uses the combined-slip offsets as published (small lateral pull under braking);
 per-wheel loads and friction usage are not part of it: `normal_load_n` is the axle load halved and
@@ -31,11 +34,17 @@ import math
 import numpy as np
 
 from scenarios.actuators import SecondOrderActuator
-from scenarios.plant import PlantState, footprint, rk4_step
+from scenarios.plant import PlantState, footprint, require_finite, rk4_step
 from scenarios.plant_params import GRAVITY_MPS2, ChassisParams, PlantParams
 
 #: The requirement string of the optional extra.
 REQUIREMENT = "commonroad-vehicle-models>=3.0.2"
+
+#: The brake slip limiter (ABS) is off below max(AbsParams.min_speed_mps, this) [m/s]. The model's slip is
+#: the wheel speed over a ground speed floored at 0.1 m/s, and below 0.2 m/s a kinematic model is blended in,
+#: so near standstill the slip is ill-defined: limiting on it there keeps releasing the brake (measured with
+#: the limiter down to standstill: 8.9 s instead of 3.8 s to stop from 100 km/h, creeping at the end).
+ABS_MIN_SPEED_MPS = 2.0
 
 
 class CommonRoadPlant:
@@ -84,7 +93,10 @@ class CommonRoadPlant:
 
     def reset(self, x_m: float = 0.0, y_m: float = 0.0, psi_rad: float = 0.0, speed_mps: float = 0.0,
               steer_rad: float = 0.0, accel_mps2: float = 0.0) -> None:
-        """Straight driving at `speed_mps` along `psi_rad`, actuators settled (see DoubleTrackPlant.reset)."""
+        """Straight driving at `speed_mps` along `psi_rad`, actuators settled (see DoubleTrackPlant.reset).
+        Every argument must be finite (ValueError otherwise)."""
+        require_finite("CommonRoadPlant.reset", x_m=x_m, y_m=y_m, psi_rad=psi_rad, speed_mps=speed_mps,
+                       steer_rad=steer_rad, accel_mps2=accel_mps2)
         if not speed_mps >= 0:
             raise ValueError(f"reset: speed_mps = {speed_mps!r}: must be >= 0")
         self._steer.reset(steer_rad)
@@ -104,33 +116,60 @@ class CommonRoadPlant:
     def _rhs(self, x: list[float], u: tuple[float, float]) -> list[float]:
         return self._f(list(x), list(u), self._p)
 
-    def _abs_factor(self) -> float:
-        x, p, ab = self._x, self._p, self.params.abs
-        if not ab.enabled or x[3] <= ab.min_speed_mps:
+    def _slip_factor(self, x: list[float], braking: bool) -> float:
+        """Scaling in [0, 1] of a brake (`braking`) or drive command by the slip limiter (`AbsParams`) at
+        state `x`, from the larger slip of the axles the command acts on (the model has one acceleration
+        input)."""
+        p, ab = self._p, self.params.abs
+        if not ab.enabled or (braking and x[3] <= max(ab.min_speed_mps, ABS_MIN_SPEED_MPS)):
             return 1.0
         v, beta, delta = x[3], x[6], x[2]
         u_wf = v * math.cos(beta) * math.cos(delta) + (v * math.sin(beta) + p.a * x[5]) * math.sin(delta)
         u_wf = max(u_wf, 0.1)
         u_wr = max(v * math.cos(beta), 0.1)
-        slip = max(1 - p.R_w * x[7] / u_wf, 1 - p.R_w * x[8] / u_wr)
+        slip_f, slip_r = 1 - p.R_w * x[7] / u_wf, 1 - p.R_w * x[8] / u_wr  # CommonRoad sign: > 0 braking
+        if braking:
+            slip = max(slip_f, slip_r)
+        else:
+            slip = max(-slip_f if p.T_se > 0 else 0.0, -slip_r if p.T_se < 1 else 0.0)  # driven axles only
         k = self._k_star
         return min(max((ab.end_fraction * k - slip) / ((ab.end_fraction - ab.start_fraction) * k), 0.0), 1.0)
 
     def step(self, steer_cmd_rad: float, accel_cmd_mps2: float) -> None:
-        """One fixed step dt_s: actuators, then RK4 (with stiffness sub-steps) of the CommonRoad model."""
+        """One fixed step dt_s: actuators, then RK4 (with stiffness sub-steps) of the CommonRoad model.
+        Non-finite commands raise ValueError."""
+        require_finite("CommonRoadPlant.step", steer_cmd_rad=steer_cmd_rad, accel_cmd_mps2=accel_cmd_mps2)
+        self._step(steer_cmd_rad, accel_cmd_mps2)
+
+    def _step(self, steer_cmd_rad: float, accel_cmd_mps2: float) -> None:
         delta = self._steer.step(steer_cmd_rad)
         a = self._accel.step(accel_cmd_mps2)
-        x, dt, p = self._x, self.dt_s, self._p
+        x, dt, p, ab = self._x, self.dt_s, self._p, self.params.abs
+        steer_rate = (delta - x[2]) / dt
+        # Wheel-spin stiffness |d omega' / d omega| = R_w^2 / (I_w v) times the tyre's slip stiffness and,
+        # while traction control acts, its torque gain m a / ((end - start) kappa*).
+        stiffness = p.tire.p_kx1 * p.m * GRAVITY_MPS2 * 0.7
         if a < 0:
-            a *= self._abs_factor() * min(max(x[3] / 0.1, 0.0), 1.0)
-        u = ((delta - x[2]) / dt, a)
-        self._last_u = u
-        lam = p.R_w ** 2 * p.tire.p_kx1 * p.m * GRAVITY_MPS2 * 0.7 / (p.I_y_w * max(abs(x[3]), 0.1))
+            a *= self._slip_factor(x, braking=True) * min(max(x[3] / 0.1, 0.0), 1.0)
+        elif a > 0 and ab.enabled:
+            stiffness += p.m * a / ((ab.end_fraction - ab.start_fraction) * self._k_star)
+        lam = p.R_w ** 2 * stiffness / (p.I_y_w * max(abs(x[3]), 0.1))
         n = max(1, math.ceil(lam * dt / 2.0))
         h = dt / n
+        if a > 0 and ab.enabled:
+            # Traction control inside the right-hand side: held over a step, it would switch the drive fully
+            # on and off on alternate steps (the wheel mode is far faster than 1 ms at low speed).
+            def rhs(s: list[float]) -> list[float]:
+                return self._rhs(s, (steer_rate, a * self._slip_factor(s, braking=False)))
+        else:
+            def rhs(s: list[float]) -> list[float]:
+                return self._rhs(s, (steer_rate, a))
         for _ in range(n):
-            x = rk4_step(lambda s: self._rhs(s, u), x, h)
+            x = rk4_step(rhs, x, h)
             x[7], x[8] = max(x[7], 0.0), max(x[8], 0.0)  # the model forbids negative wheel spin
+        if a > 0 and ab.enabled:
+            a *= self._slip_factor(x, braking=False)
+        self._last_u = (steer_rate, a)
         x[2] = delta
         self._x = x
         self.t_s += dt
@@ -139,9 +178,11 @@ class CommonRoadPlant:
             self._loc = self.t_s
 
     def advance(self, steer_cmd_rad: float, accel_cmd_mps2: float, duration_s: float) -> None:
-        """round(duration_s / dt_s) steps with the commands held."""
+        """round(duration_s / dt_s) steps with the commands held. Non-finite arguments raise ValueError."""
+        require_finite("CommonRoadPlant.advance", steer_cmd_rad=steer_cmd_rad, accel_cmd_mps2=accel_cmd_mps2,
+                       duration_s=duration_s)
         for _ in range(round(duration_s / self.dt_s)):
-            self.step(steer_cmd_rad, accel_cmd_mps2)
+            self._step(steer_cmd_rad, accel_cmd_mps2)
 
     @property
     def state(self) -> PlantState:

@@ -128,6 +128,20 @@ def rk4_step(f, x: list[float], h: float) -> list[float]:
 _DEFAULT_CHASSIS = ChassisParams()
 
 
+def require_finite(where: str, **values: float) -> None:
+    """Raise ValueError naming the first of `values` (argument name -> value) that is not a finite number.
+
+    A NaN command would otherwise pass the actuators' clipping (comparisons with NaN are false) and poison
+    the state silently; an infinite one would be clipped to an end stop and look like a valid command."""
+    for name, value in values.items():
+        try:
+            finite = math.isfinite(value)
+        except TypeError:
+            finite = False
+        if not finite:
+            raise ValueError(f"{where}: {name} = {value!r}: must be a finite number")
+
+
 def _clip01(v: float) -> float:
     return 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
 
@@ -167,7 +181,10 @@ class DoubleTrackPlant:
     def reset(self, x_m: float = 0.0, y_m: float = 0.0, psi_rad: float = 0.0, speed_mps: float = 0.0,
               steer_rad: float = 0.0, accel_mps2: float = 0.0) -> None:
         """Straight-line driving at `speed_mps` (>= 0) along `psi_rad`, free-rolling wheels, no slip, no load
-        transfer; actuators settled at `steer_rad`, `accel_mps2` (dead-time buffers full of them)."""
+        transfer; actuators settled at `steer_rad`, `accel_mps2` (dead-time buffers full of them).
+        Every argument must be finite (ValueError otherwise)."""
+        require_finite("DoubleTrackPlant.reset", x_m=x_m, y_m=y_m, psi_rad=psi_rad, speed_mps=speed_mps,
+                       steer_rad=steer_rad, accel_mps2=accel_mps2)
         if not speed_mps >= 0:
             raise ValueError(f"reset: speed_mps = {speed_mps!r}: must be >= 0")
         s = [0.0] * NS
@@ -207,21 +224,35 @@ class DoubleTrackPlant:
         cs = (math.cos(d_l), math.cos(d_r), 1.0, 1.0)
         sn = (math.sin(d_l), math.sin(d_r), 0.0, 0.0)
         a = self._accel.value
-        speed = math.hypot(s[PlantIndex.VX], s[PlantIndex.VY])
         m_r = ch.mass_kg * ch.wheel_radius_m
         if a > 0:
-            a = min(a, ch.max_drive_power_w / (ch.mass_kg * max(speed, 1.0)))
+            # The engine's power goes into the driven wheels, P = sum_i T_i omega_i = T_total omega_drive with
+            # omega_drive the torque-share-weighted wheel speed: a spinning wheel absorbs power, so the limit
+            # follows the wheels, not the car. The floor keeps the torque finite at standstill.
+            omega_drive = sum(share * s[PlantIndex.OMEGA + i] for i, share in enumerate(self._drive_share))
+            omega_min = ch.drive_power_min_wheel_speed_mps / ch.wheel_radius_m
+            a = min(a, ch.max_drive_power_w / (m_r * max(omega_drive, omega_min)))
             drive = tuple(m_r * a * share for share in self._drive_share)
             brake = (0.0, 0.0, 0.0, 0.0)
         else:
             drive = (0.0, 0.0, 0.0, 0.0)
             brake = tuple(-m_r * a * share for share in self._brake_share)
-        slip_limit = self.params.abs.enabled and speed > self.params.abs.min_speed_mps
-        return cs, sn, (d_l, d_r, 0.0, 0.0), drive, brake, slip_limit
+        ab = self.params.abs
+        # Traction control acts at every speed: nothing but the tyre opposes drive torque, so without it a
+        # wheel spins up without bound, above all when pulling away on a slippery road. ABS acts down to
+        # standstill by default too (min_speed_mps = 0): brake torque can at worst lock a wheel, but a wheel
+        # locked at low speed winds the transient slip (the tyre's deflection state) far past the force
+        # peak, because it relaxes only at |V| / sigma_k; releasing the brake then unwinds it through the
+        # wheel and spins the wheel up to about twice the ground speed. Stopping stays well-behaved with the
+        # limiter on: it acts on the transient slip, which at rest is the small deflection of a held tyre.
+        speed = math.hypot(s[PlantIndex.VX], s[PlantIndex.VY])
+        limit_drive = ab.enabled
+        limit_brake = ab.enabled and speed > ab.min_speed_mps
+        return cs, sn, (d_l, d_r, 0.0, 0.0), drive, brake, limit_drive, limit_brake
 
     def _deriv(self, s: list[float], inp: tuple, aux: bool = False):
         """Right-hand side ds/dt (list of NS floats); with aux also per-wheel (fz, fx, fy) and (ax, ay)."""
-        cs, sn, _, drive, brake, slip_limit = inp
+        cs, sn, _, drive, brake, limit_drive, limit_brake = inp
         ch, ty, ab = self.params.chassis, self.params.tyre, self.params.abs
         mu, mf = self._mu, self._tyre
         vx, vy, r = s[3], s[4], s[5]
@@ -251,12 +282,11 @@ class DoubleTrackPlant:
             fz = fzs[i]
             fx, fy = mf.forces_scalar(kap_f, math.atan(tal_f), fz, mu)
             t_drive, t_brake = drive[i], brake[i]
-            if slip_limit and (t_drive > 0 or t_brake > 0):
+            if (limit_drive and t_drive > 0 and kap_f > 0) or (limit_brake and t_brake > 0 and kap_f < 0):
                 k_star = mf.peak_slip(fz, mu)
                 span = (ab.end_fraction - ab.start_fraction) * k_star
                 lim = _clip01((ab.end_fraction * k_star - abs(kap_f)) / span)
-                if (t_drive > 0 and kap_f > 0) or (t_brake > 0 and kap_f < 0):
-                    t_drive, t_brake = t_drive * lim, t_brake * lim
+                t_drive, t_brake = t_drive * lim, t_brake * lim
             sgn = math.tanh(om / eps_w)
             t_roll = ch.rolling_resistance * max(fz, 0.0) * rw * sgn
             ds[6 + i] = (t_drive - t_brake * sgn - t_roll - rw * fx) / ch.wheel_inertia_kgm2
@@ -287,7 +317,11 @@ class DoubleTrackPlant:
     # ------------------------------------------------------------------------------------------------------
     def step(self, steer_cmd_rad: float, accel_cmd_mps2: float) -> None:
         """Advance one fixed step dt_s: actuators first, then one RK4 step of the vehicle with the actuator
-        outputs held over the step."""
+        outputs held over the step. Non-finite commands raise ValueError."""
+        require_finite("DoubleTrackPlant.step", steer_cmd_rad=steer_cmd_rad, accel_cmd_mps2=accel_cmd_mps2)
+        self._step(steer_cmd_rad, accel_cmd_mps2)
+
+    def _step(self, steer_cmd_rad: float, accel_cmd_mps2: float) -> None:
         self._steer.step(steer_cmd_rad)
         self._accel.step(accel_cmd_mps2)
         inp = self._inputs()
@@ -302,9 +336,12 @@ class DoubleTrackPlant:
                 self._loc = self.t_s
 
     def advance(self, steer_cmd_rad: float, accel_cmd_mps2: float, duration_s: float) -> None:
-        """round(duration_s / dt_s) steps with the commands held (zero-order hold)."""
+        """round(duration_s / dt_s) steps with the commands held (zero-order hold). Non-finite arguments
+        raise ValueError."""
+        require_finite("DoubleTrackPlant.advance", steer_cmd_rad=steer_cmd_rad, accel_cmd_mps2=accel_cmd_mps2,
+                       duration_s=duration_s)
         for _ in range(round(duration_s / self.dt_s)):
-            self.step(steer_cmd_rad, accel_cmd_mps2)
+            self._step(steer_cmd_rad, accel_cmd_mps2)
 
     @property
     def state(self) -> PlantState:

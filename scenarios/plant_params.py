@@ -94,6 +94,9 @@ class ChassisParams(_Checked):
     drag_coeff_kgpm: float = 0.39  # F = c v^2, c = rho cd A / 2 (cd 0.29, A 2.2 m^2; E90 3 series)
     rolling_resistance: float = 0.013  # f_r, passenger tyre on asphalt (*assumed*, typical 0.010-0.015)
     max_drive_power_w: float = 125_000.0  # 320i engine power (*assumed*, E90 320i 125 kW)
+    # Floor of the driven wheels' surface speed in the power limit T_total <= P R_w / (R_w omega): keeps the
+    # torque finite at standstill (P R_w / 1 m/s = 43 kNm, far above the 4 m/s^2 command range's 1.5 kNm).
+    drive_power_min_wheel_speed_mps: float = 1.0
     # Smoothing of sign(omega) in brake and rolling-resistance torques [rad/s]; bounded by RK4 stability:
     # stiffness T_brake / (omega_eps I_w) ~ 800 1/s at full braking, |lambda dt| = 0.8 < 2.8.
     wheel_speed_eps_radps: float = 1.0
@@ -111,7 +114,7 @@ class ChassisParams(_Checked):
     def _validate(self) -> None:
         self._positive("mass_kg", "yaw_inertia_kgm2", "lf_m", "lr_m", "track_front_m", "track_rear_m",
                        "length_m", "width_m", "wheel_radius_m", "wheel_inertia_kgm2", "load_transfer_lag_s",
-                       "max_drive_power_w", "wheel_speed_eps_radps")
+                       "max_drive_power_w", "drive_power_min_wheel_speed_mps", "wheel_speed_eps_radps")
         for name in ("cog_height_m", "drag_coeff_kgpm", "rolling_resistance"):
             self._require(getattr(self, name) >= 0, name, ">= 0")
         for name in ("brake_split_front", "drive_split_front", "roll_stiffness_front_share",
@@ -236,12 +239,15 @@ def _accel_default() -> ActuatorParams:
 class AbsParams(_Checked):
     """Ideal slip limiter on each wheel: brake (ABS) and drive (traction control) torque are scaled down
     linearly from 1 at |kappa| = start_fraction kappa* to 0 at end_fraction kappa*, kappa* the tyre's
-    peak-force slip at the current mu and load. Off below min_speed_mps (wheels may lock, as real ABS)."""
+    peak-force slip at the current mu and load. Traction control acts at all speeds; the brake limiter is
+    off below min_speed_mps (0: down to standstill; a real ABS hands over to locked wheels at ~2 m/s, but in
+    the double-track plant a wheel locked at low speed winds up its transient slip, see docs/plant.md).
+    `enabled = False` turns both off."""
 
     enabled: bool = True
     start_fraction: float = 0.85
     end_fraction: float = 1.25
-    min_speed_mps: float = 2.0
+    min_speed_mps: float = 0.0
 
     def _validate(self) -> None:
         self._require(0 < self.start_fraction < self.end_fraction, "start_fraction",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ import pytest
 
 from scenarios.actuators import SecondOrderActuator
 from scenarios.plant import NS, WHEELS, DoubleTrackPlant, PlantIndex, footprint
-from scenarios.plant_params import GRAVITY_MPS2, ChassisParams, PlantParams
+from scenarios.plant_params import GRAVITY_MPS2, AbsParams, ChassisParams, PlantParams
 from scenarios.tyre_mf import MagicFormula
 
 G = GRAVITY_MPS2
@@ -71,8 +72,8 @@ def test_full_braking_from_100_kmh_stops_close_to_theory_plus_actuator_lag(mu):
     print(f"braking mu={mu}: {s.x_m:.1f} m in {s.t_s:.2f} s; v^2/(2 mu g) = {theory:.1f} m, "
           f"with actuator lag {reference:.1f} m, ratio {s.x_m / reference:.3f}; lateral drift {s.y_m:.3f} m")
     # Tolerance -3 % / +8 %: the plant cannot beat mu g (drag helps by ~0.3 m/s^2 at 100 km/h), but loses
-    # a few percent to the 0.66 brake split (front axle just below its peak at -11 m/s^2), the ABS band
-    # (works slightly below the peak slip) and the locked wheels below 2 m/s.
+    # a few percent to the 0.66 brake split (front axle just below its peak at -11 m/s^2) and the ABS band
+    # (works slightly below the peak slip).
     assert 0.97 * reference <= s.x_m <= 1.08 * reference
     assert abs(s.y_m) < 0.05 and abs(s.psi_rad) < 1e-3  # symmetric car brakes straight
     assert max_usage < 1.1
@@ -174,6 +175,138 @@ def test_pulling_away_from_rest():
     plant.advance(0.0, 3.0, 2.0)
     s = plant.state
     assert 4.0 < s.vx_mps < 7.0 and np.all(np.isfinite(plant.state_vector))
+
+
+def _wheel_slip(plant: DoubleTrackPlant) -> tuple[np.ndarray, np.ndarray]:
+    """Per wheel: slip ratio |R_w omega - V_cx| / max(|V_cx|, 1 m/s) and surface speed R_w omega [m/s].
+
+    V_cx is the wheel's own longitudinal contact-point velocity (the tyre model's slip definition): in a turn
+    or a slide it differs from the car's speed, and a free-rolling wheel has zero slip by this measure."""
+    s, ch = plant.state, plant.params.chassis
+    x_w = np.array([ch.lf_m, ch.lf_m, -ch.lr_m, -ch.lr_m])
+    y_w = np.array([ch.track_front_m, -ch.track_front_m, ch.track_rear_m, -ch.track_rear_m]) / 2
+    vx_w, vy_w = s.vx_mps - s.r_radps * y_w, s.vy_mps + s.r_radps * x_w
+    v_cx = vx_w * np.cos(s.wheel_steer_rad) + vy_w * np.sin(s.wheel_steer_rad)
+    surface = s.wheel_speed_radps * ch.wheel_radius_m
+    return np.abs(surface - v_cx) / np.maximum(np.abs(v_cx), 1.0), surface
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.3])
+def test_full_throttle_from_standstill_keeps_the_driven_wheels_near_peak_slip(mu):
+    plant = DoubleTrackPlant(mu=mu)
+    plant.reset(speed_mps=0.0)
+    full = plant.params.accel.max_value
+    max_slip = max_excess = 0.0
+    v_1s = 0.0
+    for _ in range(1000):  # 10 s, checked every 10 ms
+        plant.advance(0.0, full, 0.01)
+        assert np.all(np.isfinite(plant.state_vector))
+        if plant.t_s < 1.0 + 1e-9:  # the first second: the actuator and the tyres build up
+            v_1s = plant.state.speed_mps
+            continue
+        slip, surface = _wheel_slip(plant)
+        max_slip = max(max_slip, float(slip.max()))
+        max_excess = max(max_excess, float((surface - plant.state.speed_mps).max()))
+    v_10s = plant.state.speed_mps
+    accel = (v_10s - v_1s) / 9.0
+    ch = plant.params.chassis
+    traction = mu * G * ch.lf_m / ch.wheelbase_m  # the rear (driven) axle's static share of mu m g
+    print(f"full throttle from rest, mu={mu}: max wheel slip {max_slip:.3f}, max R omega - v "
+          f"{max_excess:.2f} m/s, {v_10s:.1f} m/s after 10 s, mean accel {accel:.2f} m/s^2 "
+          f"(rear axle mu g share {traction:.2f})")
+    # Traction control holds the driven tyres inside its band, at most 1.25 kappa* (0.16 at mu = 1).
+    assert max_slip < 0.25 and max_excess < 15.0
+    if traction < full:  # traction-limited: the limiter must not throw traction away either
+        assert 0.85 * traction < accel < 1.1 * traction
+
+
+def test_engine_power_bounds_wheel_spin_without_traction_control():
+    # With the slip limiter off, a spinning wheel settles where the engine power P = T omega no longer beats
+    # the tyre's sliding force (the MF at large slip keeps sin(C_x pi / 2) = 0.53 of the peak): so
+    # R_w omega <= P / (0.5 mu F_z,rear). A limit on the car's speed instead would let it spin up forever.
+    params = PlantParams(abs=AbsParams(enabled=False))
+    plant = DoubleTrackPlant(params, mu=0.3)
+    plant.reset(speed_mps=0.0)
+    ch = params.chassis
+    bound = ch.max_drive_power_w / (0.5 * 0.3 * ch.static_axle_loads_n[1])
+    surface = []
+    for _ in range(10):
+        plant.advance(0.0, params.accel.max_value, 1.0)
+        surface.append(float(plant.state.wheel_speed_radps.max() * ch.wheel_radius_m))
+    print(f"spin without traction control: R omega {np.round(surface, 1)} m/s; power bound {bound:.0f} m/s")
+    assert max(surface) < bound and np.all(np.isfinite(plant.state_vector))
+
+
+def test_brake_release_at_low_speed_does_not_spin_the_wheels_up():
+    # Braking hard on ice at walking speed, then letting go: the wheels return to rolling; they must not be
+    # flung forward by slip wound up while braking (the limiter acts down to standstill).
+    for v0 in (1.5, 3.0):
+        plant = DoubleTrackPlant(mu=0.3)
+        plant.reset(speed_mps=v0)
+        max_slip = 0.0
+        for _ in range(150):
+            plant.advance(0.0, -11.0 if plant.t_s < 0.1 * v0 else 0.0, 0.01)
+            max_slip = max(max_slip, float(_wheel_slip(plant)[0].max()))
+        print(f"brake and release from {v0} m/s on mu = 0.3: max wheel slip {max_slip:.3f}")
+        assert max_slip < 0.3
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.3])
+def test_random_commands_keep_wheel_speeds_bounded(mu):
+    # Hostile driving from rest: random steer and accel/brake commands, each held 50 ms, bounds checked every
+    # 10 ms. A fixed seed, so that a failure replays.
+    rng = np.random.default_rng(7)
+    plant = DoubleTrackPlant(mu=mu)
+    plant.reset(speed_mps=0.0)
+    max_slip = max_excess = 0.0
+    for _ in range(600):  # 30 s
+        steer, accel = float(rng.uniform(-0.6, 0.6)), float(rng.uniform(-4.0, 5.0))
+        for _ in range(5):
+            plant.advance(steer, accel, 0.01)
+            assert np.all(np.isfinite(plant.state_vector))
+            if plant.t_s > 1.0:
+                slip, surface = _wheel_slip(plant)
+                max_slip = max(max_slip, float(slip.max()))
+                max_excess = max(max_excess, float((surface - plant.state.speed_mps).max()))
+    s = plant.state
+    print(f"random commands, mu={mu}: max wheel slip {max_slip:.3f}, max R omega - v {max_excess:.2f} m/s")
+    assert max_slip < 1.0  # a locked wheel is 1; a driven one must not spin past twice the ground speed
+    assert max_excess < 15.0
+    assert all(np.all(np.isfinite(np.atleast_1d(getattr(s, f)))) for f in s.__dataclass_fields__)
+
+
+_BAD = [math.nan, math.inf, -math.inf]
+
+
+@pytest.mark.parametrize("bad", _BAD)
+@pytest.mark.parametrize(("method", "names"), [
+    ("step", ("steer_cmd_rad", "accel_cmd_mps2")),
+    ("advance", ("steer_cmd_rad", "accel_cmd_mps2", "duration_s")),
+    ("reset", ("x_m", "y_m", "psi_rad", "speed_mps", "steer_rad", "accel_mps2")),
+])
+def test_non_finite_arguments_are_rejected_by_name_and_leave_the_state(method, names, bad):
+    plant = DoubleTrackPlant()
+    plant.reset(speed_mps=10.0)
+    plant.advance(0.05, 0.5, 0.01)
+    before, t_before = plant.state_vector, plant.t_s
+    good = {"duration_s": 0.01, "speed_mps": 10.0}
+    for name in names:
+        args = {n: good.get(n, 0.0) for n in names}
+        args[name] = bad
+        with pytest.raises(ValueError, match=re.escape(f"{name} = {bad!r}")):
+            getattr(plant, method)(**args)
+        assert plant.t_s == t_before and np.array_equal(plant.state_vector, before)
+    assert np.all(np.isfinite(plant.state_vector))
+
+
+def test_actuator_rejects_non_finite_commands():
+    act = SecondOrderActuator(PlantParams().accel, 0.001)
+    for bad in _BAD:
+        with pytest.raises(ValueError, match="command"):
+            act.step(bad)
+        with pytest.raises(ValueError, match="value"):
+            act.reset(bad)
+    assert act.value == 0.0
 
 
 def test_fishhook_on_low_mu_spins_is_flagged_and_stays_finite():
