@@ -29,14 +29,14 @@ BENCH_OBSTACLES = ((45.0, 0.0, 0.0, 0.0, 1.0), (75.0, 3.5, 0.0, 0.0, 1.0))
 
 def _rollout_inputs(horizon: int) -> dict[str, Any]:
     from mmppi.controller import default_mode_weights
-    from mmppi.settings import ControllerSettings
+    from mmppi.settings import MPPISettings
     from model import CostWeights, build_step
 
     sm = build_step(n_obstacles=2)
     p = sm.default_p(obstacles=BENCH_OBSTACLES, v_ref_mps=BENCH_SPEED_MPS)
     rows = np.stack([sm.layout.with_weights(p, w) for w in default_mode_weights(CostWeights()).values()])
     u_lo, u_hi = sm.u_bounds()
-    s = ControllerSettings()
+    s = MPPISettings()
     return {"step_fn": sm.fn, "horizon": horizon, "x0": sm.x0_example(BENCH_SPEED_MPS),
             "u_mean": np.zeros((len(rows), horizon, sm.nu)), "p": rows, "u_lo": u_lo, "u_hi": u_hi,
             "eps_sigma": np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])}
@@ -97,12 +97,12 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
                      repeats: int = 30, warmup: int = 5, fast_math: bool = False) -> dict[str, Any]:
     """Median / p99 wall time of one full `step()` of `kind` ('mmppi' or 'mppi'), and of its parts."""
     from mmppi.controller import MPPI, MultiModalMPPI
-    from mmppi.settings import ControllerSettings
+    from mmppi.settings import MPPISettings
     from model.vehicle import NX, State
 
     cls = {"mmppi": MultiModalMPPI, "mppi": MPPI}[kind]
-    settings = ControllerSettings(samples=samples, horizon=horizon, backend=backend,
-                                  cuda_fast_math=fast_math and backend == "cuda")
+    settings = MPPISettings(samples=samples, horizon=horizon, backend=backend,
+                            cuda_fast_math=fast_math and backend == "cuda")
     ctl = cls(settings, v_ref_mps=BENCH_SPEED_MPS)
     x = np.zeros(NX)
     x[State.VX] = BENCH_SPEED_MPS

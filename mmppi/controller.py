@@ -1,83 +1,115 @@
-"""MPPI (baseline) and Multi-Modal MPPI on the batched rollout evaluator (c, cuda or casadi backend).
+"""MPPI (the paper's baseline) and Multi-Modal MPPI on the batched rollout evaluator (c, cuda or casadi).
 
-One control step of `MultiModalMPPI.step`:
+One control step of `MultiModalMPPI.step` is a pipeline of short calls:
 
-1. mode activation: the most critical perceived obstacle's TCPA (`mmppi.modes`); below the threshold all
-   four modes are active, else only the prior;
-2. per-mode mean sequences: prior = previous solution shifted, brake / accel = jerk-limited ramps to the
-   friction-limited extremes, evasive = the analytical swerve;
-3. Sobol perturbations for all modes (one sampler call per mode block) and **one** rollout call for all
-   K samples, each mode with its own cost variant (its own weight vector in `p`);
-4. per-mode importance weights (own rho), weighted mean sequences and effective sample sizes;
-5. combination: the mode means are re-rolled (noise-free) under the *nominal* weights, giving their true
-   costs C_m; the blend sum_m a_m u_m with a_m = softmax(-(C_m - min C) / lambda_c) moves smoothly between
-   strategies when their costs are close (cf. Zhang et al., RA-L 2024). Because blending two opposite
-   manoeuvres (swerve left, swerve right) can average into the collision in between, the blend is
-   re-rolled too and replaced by the best single mode mean whenever its true cost is higher;
-6. the first input is applied; the combined sequence, shifted, is the next step's prior.
+1. prepare: the model's parameter vector `p` with the most critical perceived obstacles (`ControllerTask`);
+   mode activation: an encounter starts at TCPA < 2 s and latches until it is over (`mmppi.modes`);
+2. mode means (T x nu): prior = the previous combined plan shifted; during an encounter also brake /
+   accel = jerk-limited ramps to the friction-limited extremes and evasive = the analytical swerve, all
+   recomputed every step;
+3. sample: Sobol perturbations for every active mode's block (the first sample of each block is its
+   unperturbed mean) and **one** rollout call for all K samples, each scored by its own mode's cost
+   variant (its own weight vector in `p`, `default_mode_weights`);
+4. weigh: one softmax over all K samples with one rho = the lowest cost of any sample (eq. 1), computed per
+   block as the block's own weights and its share a_m of the total weight (`mmppi.weights`);
+5. combine: u = sum_k w_k u_k = sum_m a_m ubar_m (Zhang et al., RA-L 2024, M3P2I). A guard re-rolls the
+   combination and every mode mean on the *safety* terms only (obstacle, road edge, friction, sideslip, yaw
+   rate; `SAFETY_TERMS`): if the combination is less safe than the safest mode mean by more than
+   `guard_tolerance` (two opposite swerves averaged into the obstacle between them), the mode mean with the
+   largest share among the safe ones replaces it. Velocity tracking never enters the guard, so it cannot
+   undo braking;
+6. finish: the first input is applied; the applied plan, shifted, is the next step's prior.
 
-`MPPI.step` is the same loop with one pseudo-random Gaussian distribution around the shifted prior and
-no combination (Testouri et al. 2023). On the GPU every array of the loop stays on the device; only the
-Plan's small arrays come back.
+`combination = "nominal-reroll"` keeps the earlier rule as an ablation: the mode means are re-rolled under
+the *nominal* weights and blended by softmax(-(C_m - min C) / combine_temperature), the blend kept only if
+its nominal cost is no higher than the best mode mean's.
+
+`MPPI.step` is the paper's standard MPPI: one pseudo-random Gaussian distribution around the shifted
+previous solution, nothing more (no zero-noise sample, no modes); same model, cost, K, T, sigma and
+temperature rule. `MPPIZero` adds the unperturbed mean as one sample (an ablation).
+
+A step never raises for bad numbers or a failed evaluation: it returns a flagged braking fallback with the
+reason (`Plan.fallback`, `Plan.status`).
 """
 
 from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Any
 
 import numpy as np
 
 from mmppi.evaluator import rollout_evaluator
+from mmppi.evasive import evasive_mode
 from mmppi.modes import (
     MODES,
+    ModeActivation,
     acceleration_limit_mps2,
     braking_limit_mps2,
-    evasive_mode,
     longitudinal_mode,
     most_critical,
     shifted,
 )
-from mmppi.plan import ModeResult, Plan
+from mmppi.plan import ModeResult, ModeStats, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
-from mmppi.settings import ControllerSettings
+from mmppi.settings import MPPISettings
 from mmppi.task import ControllerTask
-from mmppi.weights import GpuModeWeights, effective_sample_size, importance_weights
+from mmppi.weights import GpuModeWeights, block_stats, mode_shares, overall_ess, temperature
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX, Input
 
+#: Cost terms the guard judges a combined plan by (identical in every mode's cost variant).
+SAFETY_TERMS = ("obstacle", "road_edge", "friction_limit", "sideslip_limit", "yaw_rate_limit")
+
 
 def default_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
-    """Cost variant of each mode, derived from the nominal weights (a weight vector per mode).
+    """Cost variant of each mode: the nominal weights without the terms its analytical solution must
+    violate (docs/model.md); every safety term (`SAFETY_TERMS`) stays as it is.
 
-    * brake: no speed tracking and no low-speed penalty, so stopping before an obstacle is free;
-    * accel: no speed tracking (exceeding the reference speed is the point);
-    * evasive: a tenth of the contouring weight (leaving the lane centre is the point).
+    * brake: no penalty for being slower than the reference, no low-speed penalty and no jerk penalty, so
+      stopping before an obstacle -- ramped at the jerk limit -- costs no tracking or comfort;
+    * accel: no penalty for being faster than the reference, so exceeding it costs nothing; being slower
+      still costs as in the nominal cost, so accelerating back up after braking earns no bonus;
+    * evasive: no penalty for being slower than the reference (the swerve brakes with the friction it
+      leaves). Its lane change costs the contouring error as the prior's does, so the evasion is not
+      preferred merely for leaving the lane (with a tenth of the contouring weight the swerves went wide
+      and 4 of 5 runs on dlc-ttc2.0 left the road; docs/model.md).
     """
     return {
         "prior": nominal,
-        "brake": nominal.replace(velocity=0.0, low_speed=0.0),
-        "accel": nominal.replace(velocity=0.0),
-        "evasive": nominal.replace(contour=0.1 * nominal.contour),
+        "brake": nominal.replace(velocity_slow=0.0, low_speed=0.0, jerk=0.0),
+        "accel": nominal.replace(velocity_fast=0.0),
+        "evasive": nominal.replace(velocity_slow=0.0),
     }
 
 
-class _SamplingController(ControllerTask):
-    """Shared machinery: parameters, evaluator, buffers, rollouts, weighting, re-rolls, fallback."""
+def safety_weights(nominal: CostWeights) -> CostWeights:
+    """The nominal weights of `SAFETY_TERMS`, every other term zero (the guard's cost)."""
+    return nominal.replace(**{name: 0.0 for name in nominal.field_names() if name not in SAFETY_TERMS})
+
+
+class _SamplingController:
+    """Shared machinery: task, evaluator, buffers, sampling, rollouts, weighting, re-rolls, fallback."""
 
     name = "base"
+    zero_noise = False  # the first sample of every mode block is the block's unperturbed mean
 
-    def __init__(self, settings: ControllerSettings | None = None, vehicle: VehicleParams | None = None,
+    def __init__(self, settings: MPPISettings | None = None, vehicle: VehicleParams | None = None,
                  limits: Limits | None = None, weights: CostWeights | None = None,
                  path: ReferencePath | None = None, v_ref_mps: float = 20.0,
                  mode_weights: dict[str, CostWeights] | None = None, evaluator: Any = None) -> None:
-        super().__init__(settings, vehicle, limits, weights, path, v_ref_mps)
-        s = self.settings
-        self.mode_weights = mode_weights or default_mode_weights(self.weights)
+        self.settings = s = settings or MPPISettings()
+        if not isinstance(s, MPPISettings):
+            raise TypeError(f"{type(self).__name__} needs MPPISettings, got {type(s).__name__}")
+        self.task = ControllerTask(vehicle, limits, weights, path, v_ref_mps, s.n_obstacles,
+                                   s.n_path_segments, s.dt_s)
+        self.mode_weights = mode_weights or default_mode_weights(self.task.weights)
         if set(self.mode_weights) != set(MODES):
             raise ValueError(f"mode_weights needs exactly the modes {MODES}, got {sorted(self.mode_weights)}")
+        self.p_safety_weights = safety_weights(self.task.weights)
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
                                                  s.n_path_segments, s.threads, s.cuda_fast_math)
         self.xp = np
@@ -85,14 +117,33 @@ class _SamplingController(ControllerTask):
             import cupy as cp
 
             self.xp = cp
-        self.u_lo, self.u_hi = self._dev(-self.rate_limits), self._dev(self.rate_limits)
+        self.u_lo, self.u_hi = self._dev(-self.task.rate_limits), self._dev(self.task.rate_limits)
         self.sigma = np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])
         self._groups: dict[tuple[int, ...], Any] = {}
         self._gpu_weights: GpuModeWeights | None = None
         self._plot_cache: dict[tuple[int, ...], np.ndarray] = {}
+        self._warned: set[str] = set()
+        self.activation = ModeActivation(s.tcpa_threshold_s, s.dcpa_gate, s.dt_s)
         self.reset()
 
-    # --- small helpers ------------------------------------------------------------------------------
+    # --- the task, held ---------------------------------------------------------------------------
+    @property
+    def vehicle(self) -> VehicleParams:
+        return self.task.vehicle
+
+    @property
+    def limits(self) -> Limits:
+        return self.task.limits
+
+    @property
+    def path(self) -> ReferencePath:
+        return self.task.path
+
+    @property
+    def layout(self) -> Any:
+        return self.task.layout
+
+    # --- small helpers ----------------------------------------------------------------------------
     def _dev(self, a: np.ndarray) -> Any:
         """Host array -> evaluator dtype on the evaluator's device."""
         return self.xp.asarray(np.ascontiguousarray(a, dtype=self.settings.dtype))
@@ -102,10 +153,11 @@ class _SamplingController(ControllerTask):
         return a.get() if hasattr(a, "get") else np.asarray(a)
 
     def reset(self, u_init: np.ndarray | None = None) -> None:
-        """Forget the previous solution (last plan = zeros, or the given (T, nu) sequence)."""
+        """Forget the previous solution (last plan zeros, or the given (T, nu) sequence) and any encounter."""
         T = self.settings.horizon
         self.u_last = np.zeros((T, NU)) if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
         self._shift = True
+        self.activation.reset()
 
     def prior(self) -> np.ndarray:
         """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration)."""
@@ -118,7 +170,7 @@ class _SamplingController(ControllerTask):
 
     def _fallback(self, x: np.ndarray, why: str, t0: float) -> Plan:
         """Maximum braking with the steering held, flagged; the next prior is that braking sequence."""
-        u = self._braking_sequence(x)
+        u = self.task.braking_sequence(x, self.settings.horizon)
         self.u_last = u
         T = self.settings.horizon
         empty = np.full((0, T + 1, NX), np.nan)
@@ -126,94 +178,93 @@ class _SamplingController(ControllerTask):
                     modes=(), selected="fallback", rollouts=empty, rollout_modes=np.zeros(0, int),
                     fallback=True, status=why, timings_ms={"total": 1e3 * (time.perf_counter() - t0)})
 
-    # --- the sampling core --------------------------------------------------------------------------
-    def _sample_and_weight(self, x: np.ndarray, means: list[np.ndarray], p_rows: np.ndarray,
-                           counts: list[int], sampler: Any, timings: dict[str, float]):
-        """One rollout call for all modes (mean sequences, parameter rows and sample counts per mode).
+    def _p_row(self, p: np.ndarray, weights: CostWeights) -> np.ndarray:
+        return self.layout.with_weights(p, weights)
 
-        Returns (per mode: (weights, rho, ESS, weighted mean (T, nu), sample slice) or None when all its
-        costs are non-finite; the rollout result)."""
-        xp, s = self.xp, self.settings
+    # --- the sampling core --------------------------------------------------------------------------
+    def _sample_and_roll(self, x: np.ndarray, means: list[np.ndarray], p_rows: np.ndarray, counts: list[int],
+                         timings: dict[str, float]) -> Any:
+        """Perturb every mode block around its mean and roll all K samples out in one evaluator call."""
         t = time.perf_counter()
-        eps = sampler.sample(counts, out=self._eps)
-        # the first sample of each mode is its unperturbed mean, so the best sample is never worse than it
-        eps[:, :, np.cumsum([0, *counts[:-1]])] = 0
+        eps = self.sampler.sample(counts, out=self._eps)
+        if self.zero_noise:
+            eps[:, :, np.cumsum([0, *counts[:-1]])] = 0
         timings["sample"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
-        group = self._group_index(tuple(counts))
-        res = self.ev(self._dev(x), self._dev(np.stack(means)), eps, group, self._dev(p_rows), self.u_lo,
-                      self.u_hi, want_u=True, out=self._out)
-        if xp is not np:
-            xp.cuda.get_current_stream().synchronize()
+        res = self.ev(self._dev(x), self._dev(np.stack(means)), eps, self._group_index(tuple(counts)),
+                      self._dev(p_rows), self.u_lo, self.u_hi, want_u=True, out=self._out)
+        if self.xp is not np:
+            self.xp.cuda.get_current_stream().synchronize()
         timings["rollout"] = 1e3 * (time.perf_counter() - t)
+        return res
+
+    def _temperature(self, costs: Any) -> float:
+        s = self.settings
+        return temperature(costs, s.temperature_rule, s.temperature, s.elite_fraction, s.spread_scale)
+
+    def _weigh(self, res: Any, names: list[str], counts: list[int], lam: float,
+               timings: dict[str, float]) -> list[ModeStats | None]:
+        """Per mode block: its weights' statistics and weighted mean (None: every cost non-finite)."""
         t = time.perf_counter()
-        T, K = s.horizon, s.samples
+        T, K = self.settings.horizon, self.settings.samples
         u_flat = res.u_used.reshape(T * NU, K)
-        if xp is not np:  # two fused kernels and one copy instead of a dozen small ones and syncs
-            per_mode = self._gpu_weighting(res.cost, counts, u_flat)
-            timings["weights"] = 1e3 * (time.perf_counter() - t)
-            return per_mode, res
-        per_mode, start = [], 0
-        for n in counts:
-            sl = slice(start, start + n)
-            start += n
-            w, rho = importance_weights(res.cost[sl], s.temperature)
-            if w is None:
-                per_mode.append(None)
-                continue
-            mean = (u_flat[:, sl] @ w).reshape(T, NU)
-            per_mode.append((w, rho, effective_sample_size(w), mean, sl))
+        bounds = np.cumsum([0, *counts])
+        slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        out: list[ModeStats | None] = []
+        if self.xp is not np:  # two fused kernels and one copy instead of a dozen small ones and syncs
+            if self._gpu_weights is None:
+                self._gpu_weights = GpuModeWeights(self.settings.dtype)
+            _, rho, log_eta, ess, means = self._gpu_weights(res.cost, counts, lam, u_flat)
+            for i, (name, sl) in enumerate(zip(names, slices, strict=True)):
+                out.append(ModeStats(name, sl, float(rho[i]), float(log_eta[i]), float(ess[i]),
+                                     means[i].reshape(T, NU)) if np.isfinite(rho[i]) else None)
+        else:
+            for name, sl in zip(names, slices, strict=True):
+                stats = block_stats(res.cost[sl], lam)
+                if stats is None:
+                    out.append(None)
+                    continue
+                w, rho, log_eta, ess = stats
+                out.append(ModeStats(name, sl, rho, log_eta, ess, (u_flat[:, sl] @ w).reshape(T, NU)))
         timings["weights"] = 1e3 * (time.perf_counter() - t)
-        return per_mode, res
+        return out
 
-    def _gpu_weighting(self, costs: Any, counts: list[int], u_flat: Any) -> list:
-        if self._gpu_weights is None:
-            self._gpu_weights = GpuModeWeights(self.settings.dtype)
-        w, rho, ess, means = self._gpu_weights(costs, counts, self.settings.temperature, u_flat)
-        per_mode, start = [], 0
-        for i, n in enumerate(counts):
-            sl = slice(start, start + n)
-            start += n
-            finite = np.isfinite(rho[i])
-            per_mode.append((w[sl], float(rho[i]), float(ess[i]), means[i].reshape(-1, NU), sl)
-                            if finite else None)
-        return per_mode
+    def _reroll(self, x: np.ndarray, seqs: np.ndarray, p_rows: np.ndarray, plot_u: Any = None):
+        """Noise-free rollouts of `seqs` (n, T, nu), sequence i under parameter row p_rows[i], plus the plot
+        samples' applied inputs (T, nu, n_plot) under p_rows[0].
 
-    def _reroll(self, x: np.ndarray, seqs: list[Any], p_nominal: np.ndarray, plot_u: Any = None):
-        """Noise-free rollouts of `seqs` (+ the plot samples' inputs) under the nominal weights.
-
-        Returns (costs (len(seqs),), trajectories (len(seqs), T+1, nx), plot trajectories (n, T+1, nx)).
+        Returns (costs (n,), trajectories (n, T+1, nx), plot trajectories (n_plot, T+1, nx)), on the host.
         """
         xp, T = self.xp, self.settings.horizon
         n_seq = len(seqs)
         n_plot = 0 if plot_u is None else int(plot_u.shape[2])
-        means = xp.stack([xp.asarray(q, dtype=self.settings.dtype) for q in seqs]
-                         + [xp.zeros((T, NU), dtype=self.settings.dtype)])
+        means = self._dev(np.concatenate([np.asarray(seqs, float), np.zeros((1, T, NU))]))
         eps = xp.zeros((T, NU, n_seq + n_plot), dtype=self.settings.dtype)
         if n_plot:
             eps[:, :, n_seq:] = plot_u
         group = xp.asarray(np.r_[np.arange(n_seq), np.full(n_plot, n_seq)].astype(np.int32))
-        p_rows = self._dev(np.repeat(p_nominal[None, :], n_seq + 1, axis=0))
-        res = self.ev(self._dev(x), means, eps, group, p_rows, self.u_lo, self.u_hi, want_traj=True)
+        rows = self._dev(np.concatenate([p_rows, p_rows[:1]]))
+        res = self.ev(self._dev(x), means, eps, group, rows, self.u_lo, self.u_hi, want_traj=True)
         cost = self._host(res.cost).astype(float)
         traj = np.moveaxis(self._host(res.traj).astype(float), 2, 0)  # (n, T+1, nx)
         return cost[:n_seq], traj[:n_seq], traj[n_seq:]
 
-    def _plot_indices(self, counts: list[int]) -> np.ndarray:
+    def _plot_samples(self, res: Any, counts: list[int]) -> tuple[Any, np.ndarray]:
+        """(applied inputs (T, nu, n) of a few samples per block, each one's block index)."""
         key = tuple(counts)
         if key not in self._plot_cache:
-            self._plot_cache[key] = self._make_plot_indices(counts)
-        return self._plot_cache[key]
-
-    def _make_plot_indices(self, counts: list[int]) -> np.ndarray:
-        idx, start = [], 0
-        for n in counts:
-            k = min(self.settings.plot_rollouts, n)
-            idx.append(start + np.linspace(0, n - 1, k).astype(int) if k else np.zeros(0, int))
-            start += n
-        return np.concatenate(idx)
+            idx, blocks, start = [], [], 0
+            for b, n in enumerate(counts):
+                k = min(self.settings.plot_rollouts, n)
+                idx.append(start + np.linspace(0, n - 1, k).astype(int) if k else np.zeros(0, int))
+                blocks.append(np.full(k, b))
+                start += n
+            self._plot_cache[key] = (np.concatenate(idx), np.concatenate(blocks))
+        idx, blocks = self._plot_cache[key]
+        return res.u_used[:, :, self.xp.asarray(idx)], blocks
 
     def _alloc(self, sampler: Any) -> None:
+        self.sampler = sampler
         self._eps = sampler.empty(self.settings.samples)
         self._out = self.ev.alloc(self.settings.samples, want_u=True) if hasattr(self.ev, "alloc") else None
 
@@ -221,8 +272,9 @@ class _SamplingController(ControllerTask):
              v_ref_mps: float | None = None, shift: bool = True) -> Plan:
         """One control step from state x (nx,) with perceived obstacles (n, 5) `(x, y, vx, vy, radius)`.
 
-        `shift=False` re-optimises from the last plan unshifted: a further iteration at the same time
-        (open-loop studies); in a closed loop each step is one dt later, so the default shifts.
+        `path` and `v_ref_mps` override the task's for this step. `shift=False` re-optimises from the last
+        plan unshifted: a further iteration at the same time (open-loop studies); in a closed loop each
+        step is one dt later, so the default shifts.
         """
         t0 = time.perf_counter()
         self._shift = shift
@@ -232,153 +284,194 @@ class _SamplingController(ControllerTask):
                              f"got {x.shape}")
         if not np.all(np.isfinite(x)):
             return self._fallback(x, "non-finite state", t0)
-        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
         try:
+            obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
             return self._step(x, obstacles, path, v_ref_mps, t0)
-        except FloatingPointError as err:  # never raise inside the control loop for numerics
-            return self._fallback(x, f"numerical failure: {err}", t0)
+        except Exception as err:  # noqa: BLE001 - the control loop must go on: flagged braking fallback
+            why = f"{type(err).__name__}: {err}"
+            if type(err).__name__ not in self._warned:
+                warnings.warn(f"{self.name} step failed, braking fallback: {why}", stacklevel=2)
+                self._warned.add(type(err).__name__)
+            return self._fallback(x, why, t0)
 
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _finish(self, x: np.ndarray, u_plan: np.ndarray, x_plan: np.ndarray, cost: float,
-                modes: tuple[ModeResult, ...], selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray,
-                timings: dict[str, float], t0: float, encounter=None) -> Plan:
-        u_plan = np.clip(u_plan, -self.rate_limits, self.rate_limits)  # host copy: no device sync
+    def _finish(self, u_plan: np.ndarray, x_plan: np.ndarray, cost: float, modes: tuple[ModeResult, ...],
+                selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray, timings: dict[str, float],
+                t0: float, encounter: Any = None, lam: float = float("nan"), ess: float = float("nan"),
+                guard: str = "") -> Plan:
+        rate = self.task.rate_limits
+        u_plan = np.clip(u_plan, -rate, rate)  # host copy: no device sync
+        reason = encounter.reason if encounter is not None and encounter.critical else ""
         self.u_last = u_plan
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         return Plan(u_applied=u_plan[0].copy(), u_plan=u_plan, x_plan=x_plan, cost=cost, modes=modes,
                     selected=selected, rollouts=rollouts, rollout_modes=rollout_modes, timings_ms=timings,
                     critical_obstacle=None if encounter is None else encounter.index,
-                    tcpa_s=math.inf if encounter is None else encounter.tcpa_s)
+                    tcpa_s=math.inf if encounter is None else encounter.tcpa_s,
+                    modes_active_reason=reason,
+                    temperature=lam, ess=ess, guard=guard)
 
 
 class MPPI(_SamplingController):
-    """Standard single-mode MPPI: pseudo-random Gaussian samples around the shifted prior."""
+    """The paper's standard MPPI: pseudo-random Gaussian samples around the shifted prior, nothing more."""
 
     name = "mppi"
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         s = self.settings
-        self.sampler = GaussianSampler(s.horizon, self.sigma, s.backend if s.backend != "casadi" else "numpy",
-                                       s.dtype, s.seed)
-        self._alloc(self.sampler)
+        self._alloc(GaussianSampler(s.horizon, self.sigma, s.backend if s.backend != "casadi" else "numpy",
+                                    s.dtype, s.seed))
 
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:
-        timings: dict[str, float] = {}
-        p, _ = self._params(x, obstacles, path, v_ref_mps)
-        counts = [self.settings.samples]
-        prior = self.prior()
-        per_mode, res = self._sample_and_weight(x, [prior], p[None, :], counts, self.sampler,
-                                                timings)
-        if per_mode[0] is None:
+        s, timings = self.settings, {}
+        p, obs = self.task.params(x, obstacles, path, v_ref_mps)
+        encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
+        counts = [s.samples]
+        res = self._sample_and_roll(x, [self.prior()], p[None, :], counts, timings)
+        lam = self._temperature(res.cost)
+        (stats,) = self._weigh(res, ["prior"], counts, lam, timings)
+        if stats is None:
             return self._fallback(x, "every rollout cost is non-finite", t0)
-        w, rho, ess, mean, _ = per_mode[0]
         t = time.perf_counter()
-        idx = self._plot_indices(counts)
-        cost, traj, plot = self._reroll(x, [mean], p, res.u_used[:, :, self.xp.asarray(idx)])
+        mean = self._host(stats.mean).astype(float)
+        plot_u, blocks = self._plot_samples(res, counts)
+        cost, traj, plot = self._reroll(x, mean[None], p[None, :], plot_u)
         timings["reroll"] = 1e3 * (time.perf_counter() - t)
-        mean_h = self._host(mean).astype(float)
-        mode = ModeResult("prior", True, counts[0], mean_h, traj[0], float(cost[0]), rho, 1.0, ess)
-        return self._finish(x, mean_h, traj[0], float(cost[0]), (mode,), "prior", plot,
-                            np.zeros(len(idx), int), timings, t0)
+        mode = ModeResult("prior", True, counts[0], mean, traj[0], stats.rho, 1.0, stats.ess,
+                          nominal_cost=float(cost[0]))
+        return self._finish(mean, traj[0], float(cost[0]), (mode,), "prior", plot, blocks, timings, t0,
+                            encounter, lam, stats.ess)
+
+
+class MPPIZero(MPPI):
+    """Ablation: the baseline plus one zero-noise sample (the shifted prior itself)."""
+
+    name = "mppi-zero"
+    zero_noise = True
 
 
 class MultiModalMPPI(_SamplingController):
     """Four-mode, Sobol-sampled MPPI (module docstring)."""
 
     name = "mmppi"
+    zero_noise = True  # each mode's analytical mean (and the prior) is one of its samples
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         s = self.settings
         backend = s.backend if s.backend != "casadi" else "numpy"
-        largest = max(self.settings.mode_counts((True, False, False, False))[0],
-                      max(self.settings.mode_counts((True,) * len(MODES))))
+        largest = max(max(s.mode_counts((True, False, False, False))),
+                      max(s.mode_counts(tuple(share > 0 for share in s.mode_split))))
         if s.sampler == "sobol":
-            self.sampler = SobolSampler(s.horizon, self.sigma, largest, backend, s.dtype, s.seed)
+            self._alloc(SobolSampler(s.horizon, self.sigma, largest, backend, s.dtype, s.seed))
         else:
-            self.sampler = GaussianSampler(s.horizon, self.sigma, backend, s.dtype, s.seed)
-        self._alloc(self.sampler)
+            self._alloc(GaussianSampler(s.horizon, self.sigma, backend, s.dtype, s.seed))
 
-    def mode_means(self, x: np.ndarray, obstacles: np.ndarray, encounter) -> dict[str, np.ndarray]:
-        """Mean sequence (T, nu) of every active mode."""
+    def mode_means(self, x: np.ndarray, obstacles: np.ndarray, encounter: Any,
+                   path: ReferencePath | None = None) -> dict[str, np.ndarray]:
+        """Mean sequence (T, nu) of every active mode (a mode with sample share 0 is never active)."""
         s, veh, lim = self.settings, self.vehicle, self.limits
         means = {"prior": self.prior()}
         if encounter is not None and encounter.critical:
-            means["brake"] = longitudinal_mode(x, braking_limit_mps2(veh, lim), s.horizon, s.dt_s, lim)
-            means["accel"] = longitudinal_mode(x, acceleration_limit_mps2(veh, lim), s.horizon, s.dt_s, lim)
-            means["evasive"], _ = evasive_mode(x, obstacles[encounter.index], self.path, veh, lim, s.horizon,
-                                               s.dt_s, s.evasive_lateral_share)
+            share = dict(zip(MODES, s.mode_split, strict=True))
+            if share["brake"] > 0:
+                means["brake"] = longitudinal_mode(x, braking_limit_mps2(veh, lim), s.horizon, s.dt_s, lim)
+            if share["accel"] > 0:
+                means["accel"] = longitudinal_mode(x, acceleration_limit_mps2(veh, lim), s.horizon, s.dt_s,
+                                                   lim)
+            if share["evasive"] > 0:
+                means["evasive"], _ = evasive_mode(x, obstacles[encounter.index], path or self.path, veh, lim,
+                                                   s.horizon, s.dt_s, s.evasive_lateral_share)
         return means
 
-    def combine(self, x: np.ndarray, means: list[np.ndarray], costs: np.ndarray, trajs: np.ndarray,
-                p_nominal: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-        """Guarded blend of the mode means (module docstring, step 5).
-
-        Args:
-            means: per mode (T, nu) weighted mean; costs (M,) their re-rolled nominal costs; trajs
-                (M, T+1, nx) their re-rolled trajectories; p_nominal the nominal parameter vector.
-        Returns:
-            (u_plan (T, nu), x_plan (T+1, nx), cost, alpha (M,) the softmax weights of the modes).
-        """
-        c = np.where(np.isfinite(costs), costs, np.inf)
-        alpha = np.exp(-(c - c.min()) / self.settings.combine_temperature)
-        alpha /= alpha.sum()
-        best = int(np.argmin(c))
-        u_plan, x_plan, plan_cost = means[best], trajs[best], float(c[best])
-        if len(means) > 1 and alpha.max() < 1.0 - 1e-9:
-            blend = sum(a * m for a, m in zip(alpha, means, strict=True))
-            b_cost, b_traj, _ = self._reroll(x, [blend], p_nominal)
-            if np.isfinite(b_cost[0]) and b_cost[0] <= plan_cost:
-                u_plan, x_plan, plan_cost = blend, b_traj[0], float(b_cost[0])
-        return u_plan, x_plan, plan_cost, alpha
-
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:
-        s, xp = self.settings, self.xp
-        timings: dict[str, float] = {}
-        p, obs = self._params(x, obstacles, path, v_ref_mps)
-        encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s)
-        means = self.mode_means(x, obs, encounter)
-        active = tuple(m in means for m in MODES)
-        counts_all = s.mode_counts(active)
+        s, timings = self.settings, {}
+        p, obs = self.task.params(x, obstacles, path, v_ref_mps)
+        encounter = self.activation.update(x, obs, self.vehicle, self.limits)
+        means = self.mode_means(x, obs, encounter, path)
         names = [m for m in MODES if m in means]
-        counts = [c for c, a in zip(counts_all, active, strict=True) if a]
-        p_rows = np.stack([self.layout.with_weights(p, self.mode_weights[m]) for m in names])
-        per_mode, res = self._sample_and_weight(x, [means[m] for m in names], p_rows, counts,
-                                                self.sampler, timings)
-        ok = [i for i, r in enumerate(per_mode) if r is not None]
+        counts_all = s.mode_counts(tuple(m in means for m in MODES))
+        counts = [counts_all[MODES.index(m)] for m in names]
+        p_rows = np.stack([self._p_row(p, self.mode_weights[m]) for m in names])
+        res = self._sample_and_roll(x, [means[m] for m in names], p_rows, counts, timings)
+        lam = self._temperature(res.cost)
+        stats = self._weigh(res, names, counts, lam, timings)
+        ok = [st for st in stats if st is not None]
         if not ok:
             return self._fallback(x, "every rollout cost is non-finite", t0)
         t = time.perf_counter()
-        idx = self._plot_indices(counts)
-        plot_modes = np.concatenate([np.full(min(s.plot_rollouts, n), MODES.index(m))
-                                     for m, n in zip(names, counts, strict=True)])
-        mode_means = [per_mode[i][3] for i in ok]
-        cost, traj, plot = self._reroll(x, mode_means, p, res.u_used[:, :, xp.asarray(idx)])
-        finite = np.isfinite(cost)
-        if not finite.any():
-            return self._fallback(x, "every mode mean has a non-finite cost", t0)
-        means_h = list(self._host(xp.stack(mode_means)).astype(float))  # one copy for all modes
-        u_plan, x_plan, plan_cost, alpha = self.combine(x, means_h, cost, traj, p)
+        plot_u, blocks = self._plot_samples(res, counts)
+        plot_modes = np.array([MODES.index(names[b]) for b in blocks], dtype=int)
+        means_h = self._host(self.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all modes
+        combine = self._combine_paper if s.combination == "paper" else self._combine_nominal_reroll
+        u_plan, x_plan, plan_cost, shares, costs, trajs, plot, guard = combine(x, p, ok, means_h, lam, plot_u)
         timings["combine"] = 1e3 * (time.perf_counter() - t)
-        results, j = [], 0
+        by_name = {st.name: i for i, st in enumerate(ok)}
+        results = []
         for m in MODES:
             if m not in names:
                 results.append(ModeResult(m, False, 0))
-                continue
-            i = names.index(m)
-            if per_mode[i] is None:
-                results.append(ModeResult(m, True, counts[i]))
-                continue
-            _, rho, ess, _, _ = per_mode[i]
-            results.append(ModeResult(m, True, counts[i], means_h[j], traj[j], float(cost[j]), rho,
-                                      float(alpha[j]), ess))
-            j += 1
-        selected = names[ok[int(np.argmax(alpha))]]
-        return self._finish(x, u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes,
-                            timings, t0, encounter)
+            elif m not in by_name:
+                results.append(ModeResult(m, True, counts[names.index(m)]))
+            else:
+                i, st = by_name[m], ok[by_name[m]]
+                results.append(ModeResult(m, True, counts[names.index(m)], means_h[i], trajs[i], st.rho,
+                                          float(shares[i]), st.ess, float(costs["safety"][i]),
+                                          float(costs["nominal"][i])))
+        ess = overall_ess(shares, [st.ess for st in ok]) if s.combination == "paper" else float("nan")
+        selected = ok[int(np.argmax(shares))].name
+        return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
+                            t0, encounter, lam, ess, guard)
+
+    def _combine_paper(self, x, p, ok: list[ModeStats], means_h: np.ndarray, lam: float, plot_u: Any):
+        """One softmax over all samples (shares a_m), the blend sum_m a_m ubar_m, and the safety guard."""
+        s = self.settings
+        shares = mode_shares([st.rho for st in ok], [st.log_eta for st in ok], lam)
+        blend = np.tensordot(shares, means_h, axes=1)
+        seqs = np.concatenate([blend[None], means_h])
+        p_nominal, p_safety = p[None, :], self._p_row(p, self.p_safety_weights)[None, :]
+        n = len(seqs)
+        cost, traj, plot = self._reroll(x, np.concatenate([seqs, seqs]),
+                                        np.concatenate([np.repeat(p_nominal, n, 0),
+                                                        np.repeat(p_safety, n, 0)]),
+                                        plot_u)
+        nominal, safety = cost[:n], cost[n:]
+        # candidates: the blend first, then the mode means by share; the first one that is safe enough wins
+        order = [0, *(1 + np.argsort(-shares, kind="stable"))]
+        finite = np.where(np.isfinite(safety), safety, np.inf)
+        pick = next((i for i in order if finite[i] <= finite.min() + s.guard_tolerance), 0)
+        guard = "" if pick == 0 else ok[pick - 1].name
+        costs = {"nominal": nominal[1:], "safety": safety[1:]}
+        return seqs[pick], traj[pick], float(nominal[pick]), shares, costs, traj[1:n], plot, guard
+
+    def _combine_nominal_reroll(self, x, p, ok: list[ModeStats], means_h: np.ndarray, lam: float,
+                                plot_u: Any):
+        """Ablation: re-roll the mode means under the nominal weights and blend them by those costs."""
+        s = self.settings
+        n = len(means_h)
+        p_nominal, p_safety = p[None, :], self._p_row(p, self.p_safety_weights)[None, :]
+        cost, traj, plot = self._reroll(x, np.concatenate([means_h, means_h]),
+                                        np.concatenate([np.repeat(p_nominal, n, 0),
+                                                        np.repeat(p_safety, n, 0)]),
+                                        plot_u)
+        nominal = np.where(np.isfinite(cost[:n]), cost[:n], np.inf)
+        if not np.isfinite(nominal).any():
+            raise FloatingPointError("every mode mean has a non-finite cost")
+        alpha = np.exp(-(nominal - nominal.min()) / s.combine_temperature)
+        alpha /= alpha.sum()
+        best = int(np.argmin(nominal))
+        u_plan, x_plan, plan_cost = means_h[best], traj[best], float(nominal[best])
+        if n > 1 and alpha.max() < 1.0 - 1e-9:
+            blend = np.tensordot(alpha, means_h, axes=1)
+            b_cost, b_traj, _ = self._reroll(x, blend[None], p_nominal)
+            if np.isfinite(b_cost[0]) and b_cost[0] <= plan_cost:
+                u_plan, x_plan, plan_cost = blend, b_traj[0], float(b_cost[0])
+        costs = {"nominal": cost[:n], "safety": cost[n:]}
+        return u_plan, x_plan, plan_cost, alpha, costs, traj[:n], plot, ""
 
 
-__all__ = ["MPPI", "MultiModalMPPI", "Input", "default_mode_weights"]
+__all__ = ["MPPI", "MPPIZero", "MultiModalMPPI", "Input", "SAFETY_TERMS", "default_mode_weights",
+           "safety_weights"]

@@ -1,13 +1,19 @@
-"""The four modes of Multi-Modal MPPI: their activation (TCPA) and their mean input sequences.
+"""The four modes of Multi-Modal MPPI: their activation (TCPA, latched per encounter) and their means.
 
 Modes, in sample order: `prior` (the previous solution shifted one step), `brake` (maximum braking),
-`accel` (maximum acceleration) and `evasive` (an analytical, friction-limited swerve). The last three are
-active only while some perceived obstacle is *critical*: its time to the closest point of approach
+`accel` (maximum acceleration) and `evasive` (an analytical, friction-limited swerve, `mmppi.evasive`).
+The last three are active only during an *encounter* (`ModeActivation`). For each perceived obstacle,
+with p_rel, v_rel its position and velocity relative to the ego,
 
-    TCPA = -(p_rel . v_rel) / |v_rel|^2, clipped at 0     (p_rel, v_rel: obstacle relative to the ego)
+    TCPA = -(p_rel . v_rel) / |v_rel|^2  (time to the closest point of approach; <= 0: receding)
+    DCPA = |p_rel + v_rel max(TCPA, 0)|  (distance at that point)
 
-is below the threshold (2 s) and its distance at that point, DCPA = |p_rel + v_rel TCPA|, is small enough
-for the ego body (bounding radius) plus the obstacle and the obstacle safety distance to overlap.
+An encounter starts when an approaching obstacle (TCPA > 0) has TCPA below the threshold (2 s, the
+paper's rule; `dcpa_gate` optionally also asks for a DCPA small enough for a collision). It then *latches*:
+braking raises the TCPA (the closing speed falls), so the modes stay active after the TCPA rises above the
+threshold until the encounter is over: no obstacle is on a collision course any more (approaching with a
+DCPA below the collision distance, or ahead at standstill relative to the ego) -- it was passed, or the
+ego's course now misses it -- or the ego has stopped (speed below 0.1 m/s for 0.5 s).
 
 All sequences are (T, nu) arrays of [steer rate, jerk], within the rate limits, and start from the current
 steer angle and acceleration of the state.
@@ -21,20 +27,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from model.params import GRAVITY_MPS2, Limits, VehicleParams
-from model.path import ReferencePath
 from model.vehicle import NU, Input, State
 
 MODES = ("prior", "brake", "accel", "evasive")
+#: The ego counts as stopped (an encounter ends) below this speed held this long (as the closed loop's
+#: stop detector).
+STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
+#: Relative speeds below this are "at rest relative to the ego" [m/s].
+REST_SPEED_MPS = 1e-3
 
 
 @dataclass(frozen=True)
 class Encounter:
-    """The most critical obstacle: its row index, TCPA [s] and DCPA [m]; `critical` if modes activate."""
+    """The most critical obstacle: its row index, TCPA [s] (clipped at 0) and DCPA [m]; `critical` when the
+    extra modes are active this step, `reason` why ("tcpa", "latched") or "" when they are not."""
 
     index: int
     tcpa_s: float
     dcpa_m: float
     critical: bool
+    reason: str = ""
 
 
 def ego_velocity(x: np.ndarray) -> np.ndarray:
@@ -43,44 +55,117 @@ def ego_velocity(x: np.ndarray) -> np.ndarray:
     return np.array([x[State.VX] * c - x[State.VY] * s, x[State.VX] * s + x[State.VY] * c])
 
 
-def tcpa_dcpa(x: np.ndarray, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """TCPA [s] (clipped at 0) and DCPA [m] of each obstacle row `(x, y, vx, vy, radius)` against state x."""
+def closest_approach(x: np.ndarray, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unclipped TCPA [s] (<= 0 receding; 0 at relative rest) and DCPA [m] of each obstacle row
+    `(x, y, vx, vy, radius)` against state x."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     p_rel = obs[:, 0:2] - np.array([x[State.X], x[State.Y]])
     v_rel = obs[:, 2:4] - ego_velocity(x)
     v2 = np.einsum("ij,ij->i", v_rel, v_rel)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(v2 > 1e-9, -np.einsum("ij,ij->i", p_rel, v_rel) / v2, 0.0)
-    t = np.maximum(t, 0.0)
-    return t, np.linalg.norm(p_rel + v_rel * t[:, None], axis=1)
+    moving = v2 > REST_SPEED_MPS**2
+    t = -np.einsum("ij,ij->i", p_rel, v_rel) / np.where(moving, v2, 1.0)
+    t = np.where(moving, t, 0.0)
+    return t, np.linalg.norm(p_rel + v_rel * np.maximum(t, 0.0)[:, None], axis=1)
+
+
+def tcpa_dcpa(x: np.ndarray, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """TCPA [s] (clipped at 0) and DCPA [m] of each obstacle row `(x, y, vx, vy, radius)` against state x."""
+    t, d = closest_approach(x, obstacles)
+    return np.maximum(t, 0.0), d
 
 
 def ego_reach_m(veh: VehicleParams) -> float:
-    """Radius of a circle around the CoG that holds both ego collision circles [m]."""
-    return max(abs(veh.ego_offset_front_m), abs(veh.ego_offset_rear_m)) + veh.ego_radius_m
+    """Radius of a circle around the CoG that holds every ego collision circle [m]."""
+    return max(abs(off) for off in veh.ego_circle_offsets_m) + veh.ego_radius_m
+
+
+def collision_distance_m(obstacles: np.ndarray, veh: VehicleParams, lim: Limits) -> np.ndarray:
+    """(n,) centre distance [m] below which an obstacle is a possible collision (reach + radius + D_obs)."""
+    return ego_reach_m(veh) + np.asarray(obstacles, float).reshape(-1, 5)[:, 4] + lim.safe_dist_obstacle_m
+
+
+def on_collision_course(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim: Limits) -> np.ndarray:
+    """(n,) bool: approaching with a DCPA below the collision distance, or, at rest relative to the ego,
+    ahead of it and within the collision distance of its line of travel."""
+    obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+    t, d = closest_approach(x, obs)
+    near = collision_distance_m(obs, veh, lim)
+    heading = np.array([math.cos(x[State.PSI]), math.sin(x[State.PSI])])
+    p_rel = obs[:, 0:2] - np.array([x[State.X], x[State.Y]])
+    ahead = p_rel @ heading > 0
+    lateral = np.abs(p_rel @ np.array([-heading[1], heading[0]]))
+    v_rel = obs[:, 2:4] - ego_velocity(x)
+    at_rest = np.einsum("ij,ij->i", v_rel, v_rel) <= REST_SPEED_MPS**2
+    return np.where(at_rest, ahead & (lateral < near), (t > 0) & (d < near))
+
+
+def _critical_order(x: np.ndarray, obs: np.ndarray, veh: VehicleParams, lim: Limits) -> np.ndarray:
+    """Obstacle rows most critical first: approaching possible collisions, then by TCPA, then by DCPA."""
+    t, d = closest_approach(x, obs)
+    possible = on_collision_course(x, obs, veh, lim)
+    return np.lexsort((d, np.where(t > 0, t, np.inf), ~possible))
 
 
 def most_critical(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim: Limits,
-                  tcpa_threshold_s: float) -> Encounter | None:
-    """The obstacle that activates the modes first (smallest TCPA among possible collisions), or None."""
+                  tcpa_threshold_s: float, dcpa_gate: bool = False) -> Encounter | None:
+    """The most critical obstacle (`_critical_order`), `critical` when some approaching obstacle has a TCPA
+    below the threshold (with `dcpa_gate`: and a DCPA small enough for a collision); None without
+    obstacles. No latching (`ModeActivation` adds it)."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     if len(obs) == 0:
         return None
-    t, d = tcpa_dcpa(x, obs)
-    possible = d < ego_reach_m(veh) + obs[:, 4] + lim.safe_dist_obstacle_m
-    order = np.lexsort((d, t, ~possible))  # possible collisions first, then by TCPA, then by DCPA
-    i = int(order[0])
-    return Encounter(i, float(t[i]), float(d[i]), bool(possible[i] and t[i] < tcpa_threshold_s))
+    t, d = closest_approach(x, obs)
+    i = int(_critical_order(x, obs, veh, lim)[0])
+    within = (t > 0) & (t < tcpa_threshold_s)
+    if dcpa_gate:
+        within &= d < collision_distance_m(obs, veh, lim)
+    triggered = bool(within.any())
+    return Encounter(i, float(max(t[i], 0.0)), float(d[i]), triggered, "tcpa" if triggered else "")
 
 
-def keep_most_critical(x: np.ndarray, obstacles: np.ndarray, slots: int) -> tuple[np.ndarray, int]:
-    """At most `slots` obstacle rows, most critical first (possible collision, TCPA, distance); dropped."""
+@dataclass
+class ModeActivation:
+    """Whether the extra modes are active, step by step, with the encounter latch of the module docstring.
+
+    `update` is called once per control step (dt_s apart) with the state and the perceived obstacles.
+    """
+
+    tcpa_threshold_s: float = 2.0
+    dcpa_gate: bool = False
+    dt_s: float = 0.05
+    latched: bool = False
+    slow_steps: int = 0
+
+    def reset(self) -> None:
+        self.latched, self.slow_steps = False, 0
+
+    def update(self, x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams,
+               lim: Limits) -> Encounter | None:
+        obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+        speed = math.hypot(x[State.VX], x[State.VY])
+        self.slow_steps = self.slow_steps + 1 if speed < STOP_SPEED_MPS else 0
+        stopped = self.slow_steps * self.dt_s >= STOP_HOLD_S
+        enc = most_critical(x, obs, veh, lim, self.tcpa_threshold_s, self.dcpa_gate)
+        if enc is None:
+            self.latched = False
+            return None
+        if enc.critical and not stopped:
+            self.latched = True
+            return enc
+        if self.latched and not stopped and bool(on_collision_course(x, obs, veh, lim).any()):
+            return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, True, "latched")
+        self.latched = False
+        return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, False)
+
+
+def keep_most_critical(x: np.ndarray, obstacles: np.ndarray, slots: int, veh: VehicleParams | None = None,
+                       lim: Limits | None = None) -> tuple[np.ndarray, int]:
+    """At most `slots` obstacle rows (the most critical, `most_critical`'s order; kept in their given
+    order) and how many were dropped."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     if len(obs) <= slots:
         return obs, 0
-    t, d = tcpa_dcpa(x, obs)
-    dist = np.linalg.norm(obs[:, :2] - np.array([x[State.X], x[State.Y]]), axis=1)
-    order = np.lexsort((dist, t, d - obs[:, 4]))
+    order = _critical_order(x, obs, veh or VehicleParams(), lim or Limits())
     return obs[np.sort(order[:slots])], len(obs) - slots
 
 
@@ -113,31 +198,39 @@ def _axle_limit(share: float, load_arm_m: float, transfer_sign: float, veh: Vehi
     return s_mu * GRAVITY_MPS2 * load_arm_m / denom if denom > 0 else math.inf
 
 
-def braking_limit_mps2(veh: VehicleParams, lim: Limits) -> float:
-    """Strongest deceleration (negative) within the actuator limit and both axles' friction margin.
+def braking_limit_mps2(veh: VehicleParams, lim: Limits, lateral_mps2: float = 0.0) -> float:
+    """Strongest deceleration (negative) within the actuator limit and both axles' friction margin, while
+    cornering at `lateral_mps2`.
 
-    Axle i carries F_x,i = b_i m |a| (b_i from the brake split and EBD blend, as in `model.tyre`) and may
-    use s mu F_z,i, where braking moves load forward: F_zf = m (g l_r + |a| h) / L,
-    F_zr = m (g l_f - |a| h) / L. Solved by bisection on |a|; with ideal EBD it is s mu g.
+    Axle i carries F_x,i = b_i m |a| (b_i from the brake split and EBD blend, as in `model.tyre`) and, in
+    steady cornering, F_y,f = m a_y l_r / L, F_y,r = m a_y l_f / L; it may use s mu F_z,i, where braking
+    moves load forward: F_zf = m (g l_r + |a| h) / L, F_zr = m (g l_f - |a| h) / L. Solved by bisection on
+    |a| (the axle conditions are monotone in it). Straight ahead with ideal EBD it is s mu g; cornering, the
+    unloaded rear axle limits it (a braked swerve at the friction circle's remainder would spin the car).
     """
-    best, lo, hi = 0.0, 0.0, -lim.min_accel_mps2
-    if _braking_within_friction(hi, veh, lim):
+    lo, hi = 0.0, -lim.min_accel_mps2
+    if _braking_within_friction(hi, veh, lim, lateral_mps2):
         return -hi
-    for _ in range(40):  # bisection on the deceleration magnitude (the axle conditions are monotone)
+    if not _braking_within_friction(0.0, veh, lim, lateral_mps2):
+        return 0.0
+    for _ in range(40):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _braking_within_friction(mid, veh, lim) else (lo, mid)
-        best = lo
-    return -best
+        lo, hi = (mid, hi) if _braking_within_friction(mid, veh, lim, lateral_mps2) else (lo, mid)
+    return -lo
 
 
-def _braking_within_friction(decel: float, veh: VehicleParams, lim: Limits) -> bool:
-    """Both axles within s mu F_z when braking at `decel` [m/s^2] (same split rule as `model.tyre`)."""
+def _braking_within_friction(decel: float, veh: VehicleParams, lim: Limits,
+                             lateral_mps2: float = 0.0) -> bool:
+    """Both axles within s mu F_z when braking at `decel` [m/s^2] while cornering at `lateral_mps2` (same
+    brake split rule as `model.tyre`; steady-state axle lateral forces)."""
     L, h, m = veh.wheelbase_m, veh.cog_height_m, veh.mass_kg
     fz_f = m * (GRAVITY_MPS2 * veh.lr_m + decel * h) / L
     fz_r = max(m * (GRAVITY_MPS2 * veh.lf_m - decel * h) / L, 1e-9)
     share = (1 - veh.brake_ebd) * veh.brake_split_front + veh.brake_ebd * fz_f / (fz_f + fz_r)
+    fy_f, fy_r = m * lateral_mps2 * veh.lr_m / L, m * lateral_mps2 * veh.lf_m / L
     s_mu = lim.friction_safety * veh.mu
-    return share * m * decel <= s_mu * fz_f and (1 - share) * m * decel <= s_mu * fz_r
+    return (math.hypot(share * m * decel, fy_f) <= s_mu * fz_f
+            and math.hypot((1 - share) * m * decel, fy_r) <= s_mu * fz_r)
 
 
 def acceleration_limit_mps2(veh: VehicleParams, lim: Limits) -> float:
@@ -152,83 +245,3 @@ def longitudinal_mode(x: np.ndarray, target_mps2: float, steps: int, dt_s: float
     u = np.zeros((steps, NU))
     u[:, Input.JERK] = jerk_to(x[State.AX], target_mps2, steps, dt_s, lim.max_jerk_mps3)
     return u
-
-
-@dataclass(frozen=True)
-class Swerve:
-    """The evasive manoeuvre chosen for an encounter (for logging and plots)."""
-
-    lateral_shift_m: float  # signed, left positive, relative to the ego's current lateral offset
-    lateral_accel_mps2: float
-    longitudinal_accel_mps2: float
-    duration_s: float
-
-
-def plan_swerve(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
-                lateral_share: float = 0.8) -> Swerve:
-    """Where to swerve and how hard (see `evasive_mode`)."""
-    theta = x[State.THETA]
-    xr, yr, phi = (float(v) for v in path.point(float(theta)))
-    normal = np.array([-math.sin(phi), math.cos(phi)])
-    d_ego = float(normal @ (np.array([x[State.X], x[State.Y]]) - [xr, yr]))
-    d_obs = float(normal @ (obstacle[:2] - [xr, yr]))
-    clearance = obstacle[4] + veh.ego_radius_m + 0.5 * lim.safe_dist_obstacle_m
-    lo = path.right_edge_m + veh.ego_radius_m + lim.safe_dist_edge_m
-    hi = path.left_edge_m - veh.ego_radius_m - lim.safe_dist_edge_m
-    left, right = d_obs + clearance, d_obs - clearance
-    # free space beside the obstacle on each side; prefer the side with more, if it fits the road
-    space_left, space_right = hi - left, right - lo
-    target = left if space_left >= space_right else right
-    target = float(np.clip(target, lo, hi))
-    a_total = lim.friction_safety * veh.mu * GRAVITY_MPS2
-    a_lat = lateral_share * a_total
-    a_lon = max(-math.sqrt(max(a_total**2 - a_lat**2, 0.0)), braking_limit_mps2(veh, lim))
-    shift = target - d_ego
-    duration = math.sqrt(2 * math.pi * abs(shift) / a_lat) if a_lat > 0 else math.inf
-    return Swerve(shift, a_lat, a_lon, duration)
-
-
-def evasive_mode(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
-                 steps: int, dt_s: float, lateral_share: float = 0.8) -> tuple[np.ndarray, Swerve]:
-    """(T, nu) analytical friction-limited swerve around `obstacle` (row x, y, vx, vy, radius).
-
-    Derivation, after the "wary" evasive manoeuvre of Fors, Olofsson and Nielsen (IEEE T-IV 2020), which
-    splits the friction budget between the lateral and the longitudinal direction:
-
-    1. Friction budget a = s mu g (s = friction safety). The lateral part is a_y = c a (c = lateral_share,
-       0.8); the rest of the friction circle, a_x = -sqrt(a^2 - a_y^2) (= -0.6 a), brakes.
-    2. Side: the lateral offsets (path frame) that clear the obstacle by r_obs + r_ego + D_obs / 2 on its
-       left and on its right, clipped to the road (edges minus r_ego and D_edge); the side with more free
-       road is taken. The shift Delta y is that target minus the ego's current offset.
-    3. Lateral profile: one period of a_y(t) = a_y sin(2 pi t / tau) moves the car sideways by
-       a_y tau^2 / (2 pi) and ends with zero lateral speed, so tau = sqrt(2 pi |Delta y| / a_y); after tau
-       the car drives straight in the new lateral position.
-    4. Steering: the single-track steady-state relation r = v d / (L + K_us v^2) with a_y = v r gives
-       d(t) = (L + K_us v(t)^2) a_y(t) / v(t)^2, K_us = m (l_r / C_f - l_f / C_r) / L, v(t) from the
-       braking profile. The steer rate tracks d(t) within the steer-rate limit; the jerk reaches a_x as
-       fast as the jerk limit allows.
-    The analytical sequence is only the mean of this mode's samples: MPPI perturbs and re-weights it.
-    """
-    swerve = plan_swerve(x, obstacle, path, veh, lim, lateral_share)
-    u = np.zeros((steps, NU))
-    u[:, Input.JERK] = jerk_to(x[State.AX], swerve.longitudinal_accel_mps2, steps, dt_s, lim.max_jerk_mps3)
-    L = veh.wheelbase_m
-    k_us = veh.mass_kg * (veh.lr_m / veh.cornering_stiffness_front_npr
-                          - veh.lf_m / veh.cornering_stiffness_rear_npr) / L
-    v, ax, delta = max(float(x[State.VX]), 1.0), float(x[State.AX]), float(x[State.DELTA])
-    sign = math.copysign(1.0, swerve.lateral_shift_m)
-    jerk = u[:, Input.JERK].tolist()
-    d_max, rate_max = lim.max_steer_rad, lim.max_steer_rate_radps
-    rates = []
-    for k in range(steps):  # plain floats (runs every control step)
-        t_next = (k + 1) * dt_s
-        ay = (sign * swerve.lateral_accel_mps2 * math.sin(2 * math.pi * t_next / swerve.duration_s)
-              if t_next < swerve.duration_s else 0.0)
-        ax += jerk[k] * dt_s
-        v = max(v + ax * dt_s, 1.0)
-        target = min(max((L + k_us * v * v) * ay / (v * v), -d_max), d_max)
-        rate = min(max((target - delta) / dt_s, -rate_max), rate_max)
-        rates.append(rate)
-        delta += rate * dt_s
-    u[:, Input.DELTA_RATE] = rates
-    return u, swerve

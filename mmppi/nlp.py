@@ -9,11 +9,10 @@ braking with the steering held. The step returns the same `Plan` as the MPPI con
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -34,8 +33,8 @@ ACCEPTED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 @dataclass(frozen=True)
-class NLPSettings:
-    """Settings of `NLPController`'s solver (units in the names).
+class NLPSettings(ControllerSettings):
+    """Settings of `NLPController`: the shared `ControllerSettings` plus its solver (units in the names).
 
     solver: "ipopt" (interior point, the reference) or "fatrop" (structure-exploiting interior point for
         optimal control; penalties only, `hard_obstacles=False`; prints its log whatever print_level).
@@ -49,6 +48,8 @@ class NLPSettings:
         safety-distance penalty); False: the obstacles are penalties only (docs/nlp.md).
     """
 
+    TOML_TABLE: ClassVar[str] = "nlp"
+
     solver: str = "ipopt"
     max_iter: int | None = None
     max_wall_time_s: float = 1.0
@@ -61,9 +62,8 @@ class NLPSettings:
     hard_obstacles: bool = True
 
     def __post_init__(self) -> None:
-        def bad(name: str, rule: str) -> ValueError:
-            return ValueError(f"NLPSettings.{name} = {getattr(self, name)!r}: must be {rule}")
-
+        super().__post_init__()
+        bad = self._bad
         if self.solver not in SOLVERS:
             raise bad("solver", f"one of {SOLVERS}")
         it = self.max_iter
@@ -90,31 +90,29 @@ class NLPSettings:
     def iterations(self) -> int:
         return DEFAULT_ITERATIONS[self.solver] if self.max_iter is None else self.max_iter
 
-    def replace(self, **changes: Any) -> NLPSettings:
-        return dataclasses.replace(self, **changes)
-
 
 def _shift_rows(a: np.ndarray) -> np.ndarray:
     """Rows shifted one up, the last repeated (stage-wise warm start of states, inputs, multipliers)."""
     return np.concatenate([a[1:], a[-1:]], axis=0)
 
 
-class NLPController(ControllerTask):
+class NLPController:
     """Multiple-shooting NLP MPC on the smooth model cost (module docstring); `step` as the MPPI ones."""
 
     name = "nlp"
 
-    def __init__(self, settings: ControllerSettings | None = None, vehicle: VehicleParams | None = None,
+    def __init__(self, settings: NLPSettings | None = None, vehicle: VehicleParams | None = None,
                  limits: Limits | None = None, weights: CostWeights | None = None,
-                 path: ReferencePath | None = None, v_ref_mps: float = 20.0,
-                 nlp: NLPSettings | None = None) -> None:
-        super().__init__(settings, vehicle, limits, weights, path, v_ref_mps)
-        s = self.settings
-        self.nlp_settings = nlp or NLPSettings()
-        self.problem = tr = transcribe(s.horizon, s.n_obstacles, s.n_path_segments,
-                                          self.nlp_settings.hard_obstacles)
-        self.solver = make_solver(tr, self.nlp_settings)
-        hi = self.rate_limits
+                 path: ReferencePath | None = None, v_ref_mps: float = 20.0) -> None:
+        self.settings = s = settings or NLPSettings()
+        if not isinstance(s, NLPSettings):
+            raise TypeError(f"NLPController needs NLPSettings, got {type(s).__name__}")
+        self.task = ControllerTask(vehicle, limits, weights, path, v_ref_mps, s.n_obstacles,
+                                   s.n_path_segments, s.dt_s)
+        self.vehicle, self.limits = self.task.vehicle, self.task.limits
+        self.problem = tr = transcribe(s.horizon, s.n_obstacles, s.n_path_segments, s.hard_obstacles)
+        self.solver = make_solver(tr, s)
+        hi = self.task.rate_limits
         self.u_lo, self.u_hi = -hi, hi
         self.lbw, self.ubw = np.full(tr.n_w, -np.inf), np.full(tr.n_w, np.inf)
         self.lbw[tr.iu], self.ubw[tr.iu] = -hi, hi
@@ -133,12 +131,12 @@ class NLPController(ControllerTask):
     def _fallback_inputs(self, x: np.ndarray, shift: bool) -> np.ndarray:
         """The previous plan shifted (or as it is), else maximum braking with the steering held."""
         if self.u_last is None:
-            return self._braking_sequence(x)
+            return self.task.braking_sequence(x, self.settings.horizon)
         return shifted(self.u_last) if shift else self.u_last.copy()
 
     def _guess(self, x: np.ndarray, p: np.ndarray, shift: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Initial point w0 and (if kept) multipliers: the previous solution shifted, x_0 = the new state."""
-        tr, ns = self.problem, self.nlp_settings
+        tr, ns = self.problem, self.settings
         if ns.warm_start and self.x_last is not None and self.u_last is not None:
             X, U = self.x_last.copy(), self.u_last.copy()
             if shift:
@@ -167,8 +165,8 @@ class NLPController(ControllerTask):
         s = self.settings
         U = np.clip(U, self.u_lo, self.u_hi)
         self.u_last, self.x_last = U, X
-        enc = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s) if len(obs) else None
-        mode = ModeResult("nlp", True, 0, U, X, cost, cost, 0.0 if fallback else 1.0, float("nan"))
+        enc = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
+        mode = ModeResult("nlp", True, 0, U, X, cost, 0.0 if fallback else 1.0, nominal_cost=cost)
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         return Plan(u_applied=U[0].copy(), u_plan=U, x_plan=X, cost=cost, modes=(mode,),
                     selected="fallback" if fallback else "nlp",
@@ -206,7 +204,7 @@ class NLPController(ControllerTask):
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
         if not np.all(np.isfinite(x)):
             return self._fallback(x, np.zeros((0, 5)), None, "non-finite state", shift, timings, t0)
-        p, obs = self._params(x, obstacles, path, v_ref_mps)
+        p, obs = self.task.params(x, obstacles, path, v_ref_mps)
         w0, duals = self._guess(x, p, shift)
         timings["setup"] = 1e3 * (time.perf_counter() - t0)
         t = time.perf_counter()
@@ -233,7 +231,7 @@ class NLPController(ControllerTask):
 
     def _status(self, stats: dict[str, Any], solve_ms: float) -> tuple[str, bool]:
         """(the solver's return status, whether the result counts as a solution)."""
-        ns = self.nlp_settings
+        ns = self.settings
         status = str(stats.get("return_status", "unknown"))
         ok = bool(stats.get("success")) or status in ACCEPTED_STATUS
         if ok and ns.solver != "ipopt" and solve_ms > 1e3 * ns.max_wall_time_s:

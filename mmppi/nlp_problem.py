@@ -28,6 +28,7 @@ import numpy as np
 
 from model import build_step
 from model.cost import ego_circle_centres
+from model.params import EGO_CIRCLES
 from model.step import unpack_symbolic
 from model.vehicle import NU, NX
 
@@ -103,7 +104,7 @@ def transcribe(horizon: int, n_obstacles: int, n_path_segments: int,
     xs = [ca.SX.sym(f"x{k}", NX) for k in range(T + 1)]
     us = [ca.SX.sym(f"u{k}", NU) for k in range(T)]
     x0, p = ca.SX.sym("x0", NX), ca.SX.sym("p", n_p)
-    n_h = 2 * n_obstacles if hard_obstacles else 0
+    n_h = EGO_CIRCLES * n_obstacles if hard_obstacles else 0
     w, g, cost = [], [xs[0] - x0], 0
     ig, ih, row = [list(range(NX))], [], NX
     for k in range(T):

@@ -1,19 +1,39 @@
-"""What a controller step returns: the applied input, the plan, per-mode diagnostics and timings."""
+"""What travels through and out of a control step: per-mode sample statistics, per-mode diagnostics and the
+`Plan` (applied input, plan, timings)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 
 @dataclass(frozen=True)
-class ModeResult:
-    """One mode of one control step.
+class ModeStats:
+    """One mode's block of samples after weighting (`mmppi.weights.block_stats`).
 
-    `cost` is the re-rolled cost of the mode's weighted mean under the *nominal* (prior) weights — the
-    "true" cost used to combine modes; `best_sample_cost` is rho, the lowest sample cost under the mode's
-    own cost variant. `weight` is the mode's share in the combination, `ess` its samples' effective size.
+    `columns` are its samples in the batch; `rho` its best sample cost under its own cost variant; `log_eta`
+    the log of its normaliser sum_k exp(-(S_k - rho) / lambda); `ess` the effective sample size inside the
+    block; `mean` (T, nu) its weighted mean (on the evaluator's device: numpy or CuPy).
+    """
+
+    name: str
+    columns: slice
+    rho: float
+    log_eta: float
+    ess: float
+    mean: Any
+
+
+@dataclass(frozen=True)
+class ModeResult:
+    """One mode of one control step, for logs and figures (host arrays).
+
+    `weight` is the mode's share of the combined control (the sum of its samples' weights);
+    `best_sample_cost` its rho (lowest sample cost under its own cost variant); `ess` the effective sample
+    size of its block; `safety_cost` its weighted mean re-rolled, safety terms only (the guard's measure);
+    `nominal_cost` that mean re-rolled under the nominal weights (the "nominal-reroll" combination only).
     """
 
     name: str
@@ -21,10 +41,11 @@ class ModeResult:
     samples: int
     mean_u: np.ndarray | None = None  # (T, nu)
     mean_x: np.ndarray | None = None  # (T+1, nx) re-rolled mean
-    cost: float = float("nan")
     best_sample_cost: float = float("nan")
     weight: float = 0.0
     ess: float = float("nan")
+    safety_cost: float = float("nan")
+    nominal_cost: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -37,11 +58,15 @@ class Plan:
         x_plan: (T+1, nx) its predicted trajectory.
         cost: its cost under the nominal weights.
         modes: one `ModeResult` per mode (MPPI: just the prior).
-        selected: name of the mode with the largest combination weight.
+        selected: name of the mode with the largest share of the weight.
         rollouts: (n, T+1, nx) a few sampled rollouts for figures; rollout_modes (n,) their mode index.
-        fallback: True when the step could not plan (non-finite state or costs): maximum braking, steering
-            held. `status` says why.
+        fallback: True when the step could not plan (non-finite state or costs, an error): maximum braking,
+            steering held. `status` says why.
         timings_ms: wall time of the parts of the step.
+        critical_obstacle, tcpa_s: the most critical perceived obstacle's row and TCPA.
+        modes_active_reason: why the extra modes were active ("tcpa", "latched") or "" when they were not.
+        temperature: lambda of this step's weights; ess: effective sample size over all samples.
+        guard: "" when the combined plan was applied, else the mode whose mean replaced it (the guard).
     """
 
     u_applied: np.ndarray
@@ -57,3 +82,11 @@ class Plan:
     timings_ms: dict[str, float] = field(default_factory=dict)
     critical_obstacle: int | None = None
     tcpa_s: float = float("inf")
+    modes_active_reason: str = ""
+    temperature: float = float("nan")
+    ess: float = float("nan")
+    guard: str = ""
+
+    def share(self, mode: str) -> float:
+        """The named mode's share of the weight (0 when inactive or absent)."""
+        return next((m.weight for m in self.modes if m.name == mode), 0.0)

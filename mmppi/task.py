@@ -1,5 +1,6 @@
-"""What every controller here shares: the task (car, limits, weights, path, reference speed), the packing
-of the model's parameter vector with the most critical obstacles, and the braking sequence of a fallback."""
+"""The task a controller serves (car, limits, weights, reference path and speed) and what it does with it:
+the packing of the model's parameter vector with the most critical perceived obstacles, and the braking
+sequence of a fallback. Every controller here *holds* one `ControllerTask` (`ctl.task`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import warnings
 import numpy as np
 
 from mmppi.modes import braking_limit_mps2, keep_most_critical, longitudinal_mode
-from mmppi.settings import ControllerSettings
 from model.layout import ParamLayout
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
@@ -16,40 +16,58 @@ from model.vehicle import NU, NX, Input, State
 
 
 class ControllerTask:
-    """Base of the controllers: task parameters and their packing into `p` (see `model.layout`)."""
+    """Task parameters and their packing into `p` (see `model.layout`). Packing never changes the task."""
 
-    def __init__(self, settings: ControllerSettings | None, vehicle: VehicleParams | None,
-                 limits: Limits | None, weights: CostWeights | None, path: ReferencePath | None,
-                 v_ref_mps: float) -> None:
-        self.settings = s = settings or ControllerSettings()
+    def __init__(self, vehicle: VehicleParams | None = None, limits: Limits | None = None,
+                 weights: CostWeights | None = None, path: ReferencePath | None = None,
+                 v_ref_mps: float = 20.0, n_obstacles: int = 2, n_path_segments: int = 4,
+                 dt_s: float = 0.05) -> None:
         self.vehicle, self.limits = vehicle or VehicleParams(), limits or Limits()
         self.weights = weights or CostWeights()
         self.path, self.v_ref_mps = path or ReferencePath.straight(), float(v_ref_mps)
-        self.layout = ParamLayout(n_obstacles=s.n_obstacles, n_path_segments=s.n_path_segments)
+        if not np.isfinite(self.v_ref_mps):
+            raise ValueError(f"v_ref_mps = {v_ref_mps!r}: must be finite")
+        self.dt_s = dt_s
+        self.layout = ParamLayout(n_obstacles=n_obstacles, n_path_segments=n_path_segments)
         self.rate_limits = np.zeros(NU)
         self.rate_limits[Input.DELTA_RATE] = self.limits.max_steer_rate_radps
         self.rate_limits[Input.JERK] = self.limits.max_jerk_mps3
-        self._warned_slots = False
+        self._warned: set[str] = set()
 
-    def _params(self, x: np.ndarray, obstacles: np.ndarray, path: ReferencePath | None,
-                v_ref_mps: float | None) -> tuple[np.ndarray, np.ndarray]:
-        """Nominal `p` and the obstacle rows it holds (at most the slot count, most critical kept)."""
-        if path is not None:
-            self.path = path
-        if v_ref_mps is not None:
-            self.v_ref_mps = float(v_ref_mps)
-        obs, dropped = keep_most_critical(x, obstacles, self.layout.n_obstacles)
-        if dropped and not self._warned_slots:
-            warnings.warn(f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} slots; "
-                          "keeping the most critical by TCPA", stacklevel=3)
-            self._warned_slots = True
-        p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights, path=self.path,
-                             obstacles=obs, v_ref_mps=self.v_ref_mps, dt_s=self.settings.dt_s)
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            warnings.warn(message, stacklevel=4)
+            self._warned.add(key)
+
+    def usable_obstacles(self, obstacles: np.ndarray) -> np.ndarray:
+        """The rows `(x, y, vx, vy, radius)` that are finite with radius >= 0; the others are dropped with
+        one warning (a bad perception row must not stop the control loop)."""
+        obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+        good = np.all(np.isfinite(obs), axis=1) & (obs[:, 4] >= 0)
+        if not good.all():
+            self._warn_once("bad_rows", f"dropping {int((~good).sum())} perceived obstacle row(s) that are "
+                                        "non-finite or have a negative radius, e.g. "
+                                        f"{obs[~good][0].tolist()}")
+        return obs[good]
+
+    def params(self, x: np.ndarray, obstacles: np.ndarray, path: ReferencePath | None = None,
+               v_ref_mps: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal `p` and the obstacle rows it holds (usable rows; at most the slot count, most critical
+        kept). `path` and `v_ref_mps` override the task's for this call only."""
+        obs, dropped = keep_most_critical(x, self.usable_obstacles(obstacles), self.layout.n_obstacles,
+                                          self.vehicle, self.limits)
+        if dropped:
+            self._warn_once("slots", f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} "
+                                     "slots; keeping the most critical by TCPA")
+        p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights,
+                             path=path or self.path, obstacles=obs,
+                             v_ref_mps=self.v_ref_mps if v_ref_mps is None else float(v_ref_mps),
+                             dt_s=self.dt_s)
         return p, obs
 
-    def _braking_sequence(self, x: np.ndarray) -> np.ndarray:
+    def braking_sequence(self, x: np.ndarray, horizon: int) -> np.ndarray:
         """Maximum braking with the steering held (T, nu), from the state's acceleration if finite."""
         xs = np.zeros(NX)
         xs[State.AX] = x[State.AX] if np.isfinite(x[State.AX]) else 0.0
-        return longitudinal_mode(xs, braking_limit_mps2(self.vehicle, self.limits), self.settings.horizon,
-                                 self.settings.dt_s, self.limits)
+        return longitudinal_mode(xs, braking_limit_mps2(self.vehicle, self.limits), horizon, self.dt_s,
+                                 self.limits)

@@ -1,14 +1,30 @@
-"""MPPI importance weights (the paper's eq. 1) and the effective sample size.
+"""MPPI importance weights (the paper's eq. 1), their split into modes, the temperature, and the ESS.
 
     w_k = exp(-(S_k - rho) / lambda) / eta,   rho = min_k S_k,   eta = sum_k exp(-(S_k - rho) / lambda)
 
 Subtracting rho makes the largest weight exp(0) = 1 before normalisation, so nothing overflows whatever the
 cost scale. Non-finite costs (a NaN or inf rollout) get weight zero; if every cost is non-finite there are
-no weights (`None`) and the caller must fall back. Works on numpy and CuPy arrays alike.
+no weights (`None`) and the caller must fall back.
+
+**Modes.** With the samples split into mode blocks m (each sample scored by its own mode's cost), one
+softmax over all K samples equals a two-level one: inside block m the weights w^m_k use the block's own
+rho_m and normaliser eta_m, and the block's share of the total weight is
+
+    a_m = eta_m exp(-(rho_m - rho) / lambda) / sum_j eta_j exp(-(rho_j - rho) / lambda),  rho = min_m rho_m
+
+so w_k = a_m w^m_k and sum_k w_k u_k = sum_m a_m ubar_m with ubar_m = sum_k w^m_k u_k the block's weighted
+mean. `block_stats` gives (w^m, rho_m, log eta_m, ESS_m) and `mode_shares` the a_m, computed in log space.
+The ESS over all samples is 1 / sum_m a_m^2 / ESS_m.
+
+**Temperature** (`temperature`): "fixed" uses lambda as set; "spread" scales it with the cost spread of the
+best samples, lambda = max(lambda_0, c (S_(n) - rho)) with S_(n) the n-th smallest cost,
+n = ceil(elite_fraction K) (docs/controllers.md has the measurement behind the choice).
+Works on numpy and CuPy arrays alike.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -23,21 +39,64 @@ def importance_weights(costs: Any, lam: float) -> tuple[Any, float] | tuple[None
         lam: temperature lambda > 0 (same unit as the cost). lambda -> 0: all weight on the best sample;
             lambda -> inf: uniform over the finite samples.
     """
+    stats = block_stats(costs, lam)
+    return (None, float("nan")) if stats is None else (stats[0], stats[1])
+
+
+def block_stats(costs: Any, lam: float) -> tuple[Any, float, float, float] | None:
+    """(weights (n,) summing to 1, rho, log eta, ESS) of one block of costs (n,); None if none is finite."""
     if not lam > 0:
         raise ValueError(f"lambda = {lam}: must be > 0")
     xp = _xp(costs)
     finite = xp.isfinite(costs)
     if not bool(finite.any()):
-        return None, float("nan")
+        return None
     safe = xp.where(finite, costs, xp.inf)
-    rho = safe.min()
+    rho = float(safe.min())
     w = xp.exp(-(safe - rho) / lam)  # exp(-inf) = 0 for the non-finite samples
-    return w / w.sum(), float(rho)
+    eta = float(w.sum())
+    w = w / eta
+    return w, rho, math.log(eta), effective_sample_size(w)
+
+
+def mode_shares(rho: np.ndarray, log_eta: np.ndarray, lam: float) -> np.ndarray:
+    """Each block's share a_m (M,) of the total weight (module docstring); a non-finite rho_m gets 0."""
+    rho, log_eta = np.asarray(rho, float), np.asarray(log_eta, float)
+    ok = np.isfinite(rho)
+    if not ok.any():
+        raise ValueError("no block has a finite cost")
+    log_a = np.where(ok, log_eta - (rho - rho[ok].min()) / lam, -np.inf)
+    a = np.exp(log_a - log_a[ok].max())
+    return a / a.sum()
+
+
+def overall_ess(shares: np.ndarray, block_ess: np.ndarray) -> float:
+    """ESS over all samples, 1 / sum_m a_m^2 / ESS_m (blocks with share 0 do not count)."""
+    shares, block_ess = np.asarray(shares, float), np.asarray(block_ess, float)
+    used = shares > 0
+    return float(1.0 / np.sum(shares[used] ** 2 / block_ess[used]))
 
 
 def effective_sample_size(weights: Any) -> float:
     """ESS = 1 / sum w_k^2 for normalised weights: 1 (one sample carries all) ... K (uniform)."""
     return float(1.0 / (weights * weights).sum())
+
+
+def temperature(costs: Any, rule: str, value: float, elite_fraction: float = 0.01,
+                scale: float = 1.0) -> float:
+    """lambda for this step's costs (K,) under `rule` ("fixed" or "spread", module docstring)."""
+    if rule == "fixed":
+        return float(value)
+    if rule != "spread":
+        raise ValueError(f"temperature rule {rule!r}: must be 'fixed' or 'spread'")
+    xp = _xp(costs)
+    finite = costs[xp.isfinite(costs)]
+    if finite.size == 0:
+        return float(value)
+    n = min(max(int(math.ceil(elite_fraction * costs.shape[0])), 2), int(finite.size))
+    part = xp.partition(finite, n - 1)
+    spread = float(part[n - 1] - part[:n].min())
+    return max(value, scale * spread)
 
 
 def _xp(a: Any) -> Any:
@@ -49,9 +108,9 @@ def _xp(a: Any) -> Any:
 
 
 class GpuModeWeights:
-    """All modes' weights, rho, ESS and weighted means on the GPU in two kernel launches and one copy.
+    """All blocks' weights, rho, log eta, ESS and weighted means on the GPU in two launches and one copy.
 
-    `mmppi/kernels/weights.cu`; same definitions as `importance_weights` / `effective_sample_size`.
+    `mmppi/kernels/weights.cu`; same definitions as `block_stats`.
     """
 
     def __init__(self, dtype: str = "float32") -> None:
@@ -66,7 +125,7 @@ class GpuModeWeights:
         self._starts: dict[tuple[int, ...], Any] = {}
 
     def __call__(self, costs: Any, counts: list[int], lam: float, u_flat: Any):
-        """(w (K,) device, rho (M,) host, ess (M,) host, means (M, D) device) for u_flat (D, K)."""
+        """(w (K,) device, rho (M,), log eta (M,), ess (M,) host, means (M, D) device) for u_flat (D, K)."""
         cp = self.cp
         key = tuple(counts)
         if key not in self._starts:
@@ -74,9 +133,12 @@ class GpuModeWeights:
         start, m = self._starts[key], len(counts)
         k, d = costs.shape[0], u_flat.shape[0]
         w = cp.empty(k, dtype=self.dtype)
-        stats = cp.empty(2 * m, dtype=self.dtype)
+        stats = cp.empty(3 * m, dtype=self.dtype)
         means = cp.empty((m, d), dtype=self.dtype)
-        self._weights((m,), (256,), (costs, start, np.float32(1.0 / lam), w, stats[:m], stats[m:]))
+        self._weights((m,), (256,), (costs, start, np.float32(1.0 / lam), w, stats[:m], stats[m:2 * m],
+                                     stats[2 * m:]))
         self._means((m, d), (256,), (u_flat, np.int32(k), start, w, means))
         host = cp.asnumpy(stats).astype(float)  # the one synchronisation of the weighting
-        return w, host[:m], host[m:], means
+        with np.errstate(divide="ignore"):
+            log_eta = np.log(host[2 * m:])
+        return w, host[:m], log_eta, host[m:2 * m], means

@@ -9,7 +9,9 @@ obstacles predicted to time (k+1) dt.
 |------------------|-------------------------------------------------------------------------------|
 | `contour`        | e_c^2 (contouring error, `model.path`)                                        |
 | `lag`            | e_l^2 (lag error)                                                             |
-| `velocity`       | log cosh(vx - v_ref), evaluated overflow-free as |e| + log1p(exp(-2|e|)) - ln 2 |
+| `velocity_slow`  | log cosh(min(e, 0)), e = vx - v_ref, evaluated overflow-free as                |
+|                  | |e| + log1p(exp(-2|e|)) - ln 2                                                 |
+| `velocity_fast`  | log cosh(max(e, 0)); the two halves sum to log cosh(vx - v_ref)               |
 | `steer_rate`     | delta_rate^2                                                                  |
 | `jerk`           | jerk^2                                                                        |
 | `steer_limit`    | 1[|delta| > delta_max]                                                        |
@@ -20,7 +22,8 @@ obstacles predicted to time (k+1) dt.
 | `low_speed`      | 1[vx < v_min]                                                                 |
 | `obstacle`       | sum over ego circles i, active obstacles j of min(g_ij - D_obs, 0)^2,         |
 |                  | g_ij = |c_i - o_j(k+1)| - r_ego - r_j                                          |
-| `road_edge`      | sum over ego circles, both edges of min(g - D_edge, 0)^2, g the gap to the edge |
+| `road_edge`      | sum over the 4 body corners, both edges of min(g - D_edge, 0)^2, g the corner's |
+|                  | gap to the edge (the true body rectangle, as the off-road metric judges it)   |
 
 Indicators 1[g > 0] are exact steps (MPPI needs no gradient). With `smooth=True` each is replaced by the
 logistic sigmoid(g / w) with the widths in `SMOOTH_WIDTHS` (for gradient-based solvers such as the NLP
@@ -82,10 +85,23 @@ def _indicator(g: SX, term: str, smooth: bool) -> SX:
 
 
 def ego_circle_centres(x: SX, veh: VehicleParams) -> list[tuple[SX, SX]]:
-    """World positions of the two ego collision circles (front, rear)."""
+    """World positions of the ego collision circles (front first, `VehicleParams.ego_circle_offsets_m`)."""
     cx, cy, psi = x[State.X], x[State.Y], x[State.PSI]
     c, s = ca.cos(psi), ca.sin(psi)
-    return [(cx + off * c, cy + off * s) for off in (veh.ego_offset_front_m, veh.ego_offset_rear_m)]
+    return [(cx + off * c, cy + off * s) for off in veh.ego_circle_offsets_m]
+
+
+def body_corner_offsets(x: SX, veh: VehicleParams, ref: tuple[SX, SX, SX]) -> list[SX]:
+    """Lateral offsets from the path [m] of the four body corners (left positive).
+
+    A corner at body-frame (a, b) from the CoG is at d + a sin(psi - phi) + b cos(psi - phi), d the CoG's
+    offset and phi the path angle at the reference point: exact on a straight path; on an arc of curvature
+    k the corner's own reference point differs, an error of about k a^2 / 2 (2 cm at a = 2.3 m, R = 150 m).
+    """
+    d = lateral_offset(x[State.X], x[State.Y], ref)
+    rel = x[State.PSI] - ref[2]
+    s, c = ca.sin(rel), ca.cos(rel)
+    return [d + a * s + b * c for a, b in veh.body_corners_m]
 
 
 def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False) -> dict[str, SX]:
@@ -123,15 +139,15 @@ def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False
             gap = ca.sqrt((cx - px) ** 2 + (cy - py) ** 2) - veh.ego_radius_m - orad
             obstacle += ca.if_else(active > 0.5, ca.fmin(gap - lim.safe_dist_obstacle_m, 0.0) ** 2, 0.0)
     edge = 0.0
-    for cx, cy in centres:
-        d = lateral_offset(cx, cy, ref)
-        for gap in (ctx.left_edge_m - d - veh.ego_radius_m, d - veh.ego_radius_m - ctx.right_edge_m):
+    for d in body_corner_offsets(x_next, veh, ref):
+        for gap in (ctx.left_edge_m - d, d - ctx.right_edge_m):
             edge += ca.fmin(gap - lim.safe_dist_edge_m, 0.0) ** 2
 
     terms.update(
         contour=e_c**2,
         lag=e_l**2,
-        velocity=log_cosh(vx - ctx.v_ref_mps),
+        velocity_slow=log_cosh(ca.fmin(vx - ctx.v_ref_mps, 0.0)),
+        velocity_fast=log_cosh(ca.fmax(vx - ctx.v_ref_mps, 0.0)),
         steer_rate=u[Input.DELTA_RATE] ** 2,
         jerk=u[Input.JERK] ** 2,
         obstacle=obstacle,

@@ -7,7 +7,7 @@ pre-generated kernels. Blocks, in order (sizes for `n_obstacles` = N_o, `n_path_
 |-------------|-------------|----------------------------------------------------------------------|
 | `vehicle`   | 15          | `VehicleParams` fields, declaration order                            |
 | `limits`    | 11          | `Limits` fields, declaration order                                   |
-| `weights`   | 13          | `CostWeights` fields, declaration order (one vector per mode)        |
+| `weights`   | 14          | `CostWeights` fields, declaration order (one vector per mode)        |
 | `reference` | 2           | `v_ref_mps` (target speed), `dt_s` (prediction step)                 |
 | `road`      | 2           | `left_edge_m`, `right_edge_m` (signed offsets from the path)         |
 | `path`      | 5 N_s       | rows `[s_start_m, x_m, y_m, psi_rad, curvature_1pm]`, row-major      |

@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 GRAVITY_MPS2 = 9.81
+#: Number of ego collision circles along the body (the obstacle term and the collision metric use them).
+EGO_CIRCLES = 2
 
 T = TypeVar("T", bound="_Params")
 
@@ -122,19 +124,41 @@ class VehicleParams(_Params):
     # part: [CR]'s T_sb = 0.66 would lock the rear axle first above ~0.77 g; 0.75 is front-biased.
     brake_split_front: float = 0.75
     brake_ebd: float = 1.0
-    # Ego collision shape: two circles covering the l x w = 4.508 m x 1.610 m body ([CR]); centres at
-    # +-l/4 from the body centre (taken at the CoG), radius sqrt((l/4)^2 + (w/2)^2).
-    ego_radius_m: float = 1.385
-    ego_offset_front_m: float = 1.127
-    ego_offset_rear_m: float = -1.127
+    # Ego body (the one source of the ego's size): [CR]'s l x w = 4.508 m x 1.610 m, its centre taken at the
+    # CoG (`body_centre_ahead_of_cog_m` shifts it). The collision circles and the road-edge corners of the
+    # cost are derived from it (`ego_circle_offsets_m`, `ego_radius_m`, `body_corners_m`).
+    body_length_m: float = 4.508
+    body_width_m: float = 1.610
+    body_centre_ahead_of_cog_m: float = 0.0
 
     @property
     def wheelbase_m(self) -> float:
         return self.lf_m + self.lr_m
 
+    @property
+    def ego_circle_offsets_m(self) -> tuple[Any, ...]:
+        """Longitudinal offsets from the CoG [m] of the `EGO_CIRCLES` collision circles (front first): the
+        centres of equal slices of the body length, so the circles cover the body rectangle."""
+        slice_m = self.body_length_m / EGO_CIRCLES
+        rear = self.body_centre_ahead_of_cog_m - 0.5 * self.body_length_m
+        return tuple(rear + (i + 0.5) * slice_m for i in reversed(range(EGO_CIRCLES)))
+
+    @property
+    def ego_radius_m(self) -> Any:
+        """Radius [m] of the collision circles: the half-diagonal of one body slice (works on CasADi SX)."""
+        return ((0.5 * self.body_length_m / EGO_CIRCLES) ** 2 + (0.5 * self.body_width_m) ** 2) ** 0.5
+
+    @property
+    def body_corners_m(self) -> tuple[tuple[Any, Any], ...]:
+        """(longitudinal, lateral) body-frame positions [m] of the four body corners relative to the CoG."""
+        front = self.body_centre_ahead_of_cog_m + 0.5 * self.body_length_m
+        rear = self.body_centre_ahead_of_cog_m - 0.5 * self.body_length_m
+        half = 0.5 * self.body_width_m
+        return ((front, half), (front, -half), (rear, half), (rear, -half))
+
     def _validate(self) -> None:
         for name in ("mass_kg", "yaw_inertia_kgm2", "cornering_stiffness_front_npr",
-                     "cornering_stiffness_rear_npr", "mu", "ego_radius_m"):
+                     "cornering_stiffness_rear_npr", "mu", "body_length_m", "body_width_m"):
             self._require(getattr(self, name) > 0, name, "> 0")
         for name in ("lf_m", "lr_m", "cog_height_m", "drag_coeff_kgpm"):
             self._require(getattr(self, name) >= 0, name, ">= 0")
@@ -142,8 +166,6 @@ class VehicleParams(_Params):
         for name in ("drive_split_front", "brake_split_front", "brake_ebd"):
             self._require(0 <= getattr(self, name) <= 1, name, "in [0, 1]")
         self._require(self.mu <= 3.0, "mu", "<= 3 (a road friction coefficient)")
-        self._require(self.ego_offset_front_m >= self.ego_offset_rear_m, "ego_offset_front_m",
-                      f">= ego_offset_rear_m = {self.ego_offset_rear_m}")
 
 
 @dataclass(frozen=True)
@@ -165,7 +187,9 @@ class Limits(_Params):
     # laterally by 0.58 m; 1.0 m leaves the centre of the adjacent 3.5 m lane free of penalty when passing
     # a 1.4 m obstacle (1.5 m made passing it cost as much as stopping, and the car crawled).
     safe_dist_obstacle_m: float = 1.0
-    safe_dist_edge_m: float = 0.3  # road-edge penalty active when the circle-to-edge gap is below this
+    # road-edge penalty active when a body corner is closer to an edge than this; 0.6 m covers the plant's
+    # overshoot of the predicted path in a limit swerve (0.3 m let 2 of 3 MMPPI runs clip the edge)
+    safe_dist_edge_m: float = 0.6
 
     def _validate(self) -> None:
         for name in ("max_steer_rad", "max_steer_rate_radps", "max_accel_mps2", "max_jerk_mps3",
@@ -190,7 +214,10 @@ class CostWeights(_Params):
 
     contour: float = 1.0  # contouring error^2 [1/m^2]
     lag: float = 1.0  # lag error^2 [1/m^2]
-    velocity: float = 2.0  # log-cosh of the speed error [s/m, ~linear per m/s]
+    # log-cosh of the speed error, split at the reference into its two one-sided halves (their sum is the
+    # symmetric log cosh(vx - v_ref)), so a mode can drop the half that fights its analytical solution
+    velocity_slow: float = 2.0  # log cosh(min(vx - v_ref, 0)) [s/m, ~linear per m/s below the reference]
+    velocity_fast: float = 2.0  # log cosh(max(vx - v_ref, 0)) [s/m, ~linear per m/s above the reference]
     steer_rate: float = 5.0  # delta_rate^2 [s^2/rad^2]
     jerk: float = 0.02  # jerk^2 [s^6/m^2]
     steer_limit: float = 500.0  # indicator |delta| > max

@@ -1,68 +1,142 @@
 """Campaigns: several seeds per scenario and controller, aggregated into a markdown table (RESULTS.md).
 
-`mmppi campaign --seeds 5` runs every (scenario, controller, seed) closed loop without figures, writes each
-run's `summary.json` under `OUT/<scenario>/<controller>/seed<N>/`, and `OUT/results.md` with, per scenario
-and controller: successes out of seeds, collisions, losses of control, off-road runs, minimum clearance
-(min / median over seeds), peak sideslip (max / median), and solve time (mean of the runs' means, worst p99,
-worst max).
+`mmppi campaign --seeds 20 --jobs 2` runs every (scenario, controller, seed) closed loop without figures,
+in `jobs` worker processes (each with one OpenMP thread, so the workers do not fight over the cores), and
+prints a `[k/N]` line with an ETA per finished run. Each run's `summary.json` lands in
+`OUT/<scenario>/<controller>/seed<N>/` as it finishes; `OUT/results.md` (the aggregate table) is written
+last, atomically, and an interrupted campaign removes the stale one first, so the folder never shows a table
+that does not match its summaries.
+
+Per scenario and controller the table gives: successes with a 95 % Wilson interval, collisions, runs off
+road, losses of control, the paper's behaviours (stops before the first obstacle; the brake mode's share
+reaching 5 % after the reveal; the median speed at the first obstacle; passing it faster than the initial
+speed), the minimum clearance (min / median), the peak sideslip (max / median), the median effective sample
+size after the reveal, and solve times (mean of the runs' means, worst p99).
 """
 
 from __future__ import annotations
 
-import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from scenarios import catalog
-from scenarios.closed_loop import run_closed_loop
-from scenarios.runner import DEMO_SCENARIOS
+from scenarios.runner import DEMO_SCENARIOS, write_json_atomic, write_text_atomic
+
+#: The brake mode counts as weighed when its share reaches this after the reveal (issue 9's criterion).
+BRAKE_SHARE_WEIGHED = 0.05
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion (0, 1 with n = 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _one_run(job: tuple[str, str, int, str, int]) -> dict[str, Any]:
+    """One closed loop in a worker (module-level so that it pickles)."""
+    from scenarios.closed_loop import run_closed_loop
+
+    name, controller, seed, backend, samples = job
+    return run_closed_loop(catalog.load(name), controller, backend, seed, samples).summary
 
 
 def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
-                 samples: int = 2600) -> list[dict[str, Any]]:
-    rows = []
+                 samples: int = 2600, jobs: int = 1, first_seed: int = 0) -> list[dict[str, Any]]:
     for name in scenarios:
-        scenario = catalog.load(name)
-        for ctl in controllers:
-            for seed in range(seeds):
-                res = run_closed_loop(scenario, ctl, backend, seed, samples)
-                s = res.summary
-                run_dir = out_dir / name / ctl / f"seed{seed}"
-                run_dir.mkdir(parents=True, exist_ok=True)
-                (run_dir / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
-                print(f"{name:11s} {ctl:6s} seed {seed}: {'success' if s['success'] else 'FAIL':7s} "
-                      f"({s['end']}), clearance {s['min_clearance_m']:.2f} m, "
-                      f"beta {s['max_abs_sideslip_deg']:.1f} deg, solve {s['solve_ms']['mean']:.2f} ms",
-                      flush=True)
-                rows.append(s)
+        catalog.load(name)  # every name checked before anything runs
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table_path = out_dir / "results.md"
+    if table_path.exists():
+        table_path.unlink()
+    runs = [(s, c, k, backend, samples) for s in scenarios for c in controllers
+            for k in range(first_seed, first_seed + seeds)]
+    rows: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    if jobs > 1:
+        os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the workers
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [pool.submit(_one_run, job) for job in runs]
+            for future in as_completed(futures):
+                rows.append(_record(future.result(), out_dir, len(rows) + 1, len(runs), t0))
+    else:
+        for job in runs:
+            rows.append(_record(_one_run(job), out_dir, len(rows) + 1, len(runs), t0))
     table = aggregate_table(rows)
-    (out_dir / "results.md").write_text(table)
+    write_text_atomic(table_path, table)
     print("\n" + table)
     return rows
 
 
+def _record(s: dict[str, Any], out_dir: Path, k: int, n: int, t0: float) -> dict[str, Any]:
+    run_dir = out_dir / s["scenario"] / s["controller"] / f"seed{s['seed']}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(run_dir / "summary.json", s)
+    elapsed = time.perf_counter() - t0
+    eta = elapsed / k * (n - k)
+    clear = "n/a" if s["min_clearance_m"] is None else f"{s['min_clearance_m']:.2f} m"
+    print(f"[{k}/{n}] {s['scenario']:11s} {s['controller']:12s} seed {s['seed']:2d}: "
+          f"{'success' if s['success'] else 'FAIL':7s} ({s['end']}), clearance {clear}, "
+          f"beta {s['max_abs_sideslip_deg']:.1f} deg, solve {s['solve_ms']['mean']:.2f} ms  "
+          f"(elapsed {elapsed:.0f} s, ETA {eta:.0f} s)", flush=True)
+    return s
+
+
+def _median(values: list[float]) -> float:
+    return float(np.median(values)) if values else float("nan")
+
+
+def _row(group: list[dict[str, Any]]) -> dict[str, Any]:
+    """The aggregates of one (scenario, controller) group of runs."""
+    n = len(group)
+    count = {k: sum(bool(r.get(k)) for r in group) for k in ("success", "collision", "loss_of_control",
+                                                              "off_road", "stopped_before_first_obstacle")}
+    speeds = [r["speed_at_first_obstacle_mps"] for r in group
+              if r.get("speed_at_first_obstacle_mps") is not None]
+    ess = [r["ess_after_reveal"]["median"] for r in group if r.get("ess_after_reveal")]
+    clear = [r["min_clearance_m"] for r in group if r["min_clearance_m"] is not None]
+    return {
+        "n": n, **count, "interval": wilson_interval(count["success"], n),
+        "brake_weighed": sum(r.get("mode_share_max", {}).get("brake", 0.0) >= BRAKE_SHARE_WEIGHED
+                             for r in group),
+        "faster": sum(1 for r in group if r.get("speed_at_first_obstacle_mps") is not None
+                      and r["speed_at_first_obstacle_mps"] > r.get("initial_speed_mps", math.inf)),
+        "speed_kmh": 3.6 * _median(speeds), "ess": _median(ess),
+        "clear_min": min(clear, default=float("nan")), "clear_median": _median(clear),
+        "beta_max": max(r["max_abs_sideslip_deg"] for r in group),
+        "beta_median": _median([r["max_abs_sideslip_deg"] for r in group]),
+        "solve_mean": float(np.mean([r["solve_ms"]["mean"] for r in group])),
+        "solve_p99": max(r["solve_ms"]["p99"] for r in group),
+    }
+
+
 def aggregate_table(rows: list[dict[str, Any]]) -> str:
-    head = ("| scenario | controller | success | collision | loss of control | off road | "
-            "min clearance min / median [m] | peak sideslip max / median [deg] | "
-            "solve mean / worst p99 / worst max [ms] |")
-    lines = [head, "|" + "---|" * 9]
+    head = ("| scenario | controller | success [95 % CI] | collision | off road | loss of control | "
+            "stopped before 1st obstacle | brake share >= 5 % | median speed at 1st obstacle [km/h] | "
+            "faster than initial at 1st obstacle | min clearance min / median [m] | "
+            "peak sideslip max / median [deg] | median ESS after reveal | solve mean / worst p99 [ms] |")
+    lines = [head, "|" + "---|" * 14]
     keys = sorted({(r["scenario"], r["controller"]) for r in rows},
                   key=lambda k: (DEMO_SCENARIOS.index(k[0]) if k[0] in DEMO_SCENARIOS else 99, k[1]))
     for scen, ctl in keys:
-        group = [r for r in rows if r["scenario"] == scen and r["controller"] == ctl]
-        n = len(group)
-        count = {k: sum(bool(r.get(k)) for r in group) for k in ("success", "collision", "loss_of_control",
-                                                                  "off_road")}
-        clear = np.array([np.nan if r["min_clearance_m"] is None else r["min_clearance_m"] for r in group])
-        beta = np.array([r["max_abs_sideslip_deg"] for r in group])
-        solve = [r["solve_ms"] for r in group]
+        a = _row([r for r in rows if r["scenario"] == scen and r["controller"] == ctl])
+        lo, hi = a["interval"]
+        n = a["n"]
         lines.append(
-            f"| {scen} | {ctl} | {count['success']}/{n} | {count['collision']} | {count['loss_of_control']} "
-            f"| {count['off_road']} | {np.nanmin(clear):.2f} / {np.nanmedian(clear):.2f} "
-            f"| {beta.max():.1f} / {np.median(beta):.1f} "
-            f"| {np.mean([s['mean'] for s in solve]):.2f} / {max(s['p99'] for s in solve):.2f} / "
-            f"{max(s['max'] for s in solve):.2f} |")
+            f"| {scen} | {ctl} | {a['success']}/{n} [{lo:.2f}, {hi:.2f}] | {a['collision']} "
+            f"| {a['off_road']} "
+            f"| {a['loss_of_control']} | {a['stopped_before_first_obstacle']}/{n} | {a['brake_weighed']}/{n} "
+            f"| {a['speed_kmh']:.0f} | {a['faster']}/{n} | {a['clear_min']:.2f} / {a['clear_median']:.2f} "
+            f"| {a['beta_max']:.1f} / {a['beta_median']:.1f} | {a['ess']:.1f} "
+            f"| {a['solve_mean']:.2f} / {a['solve_p99']:.2f} |")
     return "\n".join(lines) + "\n"

@@ -1,13 +1,16 @@
 """Built-in scenarios: TOML files in `scenarios/data/`, loaded into `Scenario` objects.
 
-A scenario file holds: `name`, `description`, `mu`, `speed_mps` (initial and reference speed),
-`duration_s`, `goal_s_m` (passing this path position counts as reaching the goal), a `[road]` table
-(`pieces` as
-`[length_m, curvature_1pm]` rows, `left_edge_m`, `right_edge_m`), a `[reveal]` table (`kind` = ttc,
-distance, visible or always; `ttc_s`; `distance_m`), `[[obstacles]]` (fields of `scenarios.world.Obstacle`)
-and `[[occluders]]` (`polygon` = list of [x, y]). Each file also states, in `facts`, what must hold for the
-plant (e.g. "full braking at reveal stops before the first obstacle"); `tests/test_scenarios.py` checks
-each with open-loop plant runs.
+A scenario file holds: `name`, `description`, `mu`, `speed_mps` (initial and reference speed), `duration_s`,
+`goal_s_m` (passing this path position counts as reaching the goal; omitted: no goal), `ego_y_m`, a `[road]`
+table (`pieces` as `[length_m, curvature_1pm]` rows, `left_edge_m`, `right_edge_m`), a `[reveal]` table
+(`kind` = ttc, distance, visible or always; `ttc_s`; `distance_m`; `together`), `[[obstacles]]` (fields of
+`scenarios.world.Obstacle`) and `[[occluders]]` (`polygon` = list of [x, y]). Each file also states, in
+`[facts]`, what must hold for the plant (e.g. "full braking at reveal stops before the first obstacle");
+`tests/test_scenarios.py` checks each with open-loop plant runs.
+
+`load` checks a file completely against the tables `SCENARIO`, `ROAD`, `REVEAL`, `OBSTACLE`, `OCCLUDER`
+below (known keys, types, finiteness, ranges, cross-field rules; docs/closed_loop.md lists them) and raises
+a one-line ValueError naming the file, the key path (e.g. `obstacles[1].x_m`) and the offending value.
 """
 
 from __future__ import annotations
@@ -15,15 +18,20 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from mmppi.settings import ControllerSettings
+from model.params import VehicleParams
 from model.path import ReferencePath
-from scenarios.world import Obstacle, Perception
+from scenarios.world import REVEAL_KINDS, Obstacle, Perception
 
 DATA_DIR = Path(__file__).with_name("data")
+MAX_DURATION_S = 600.0  # a typo should not ask for hours of simulation
 
 
 @dataclass(frozen=True)
@@ -44,26 +52,24 @@ class Scenario:
     ego_y_m: float = 0.0
     reveal_together: bool = False
 
-    def perception(self) -> Perception:
+    def perception(self, body: VehicleParams | None = None) -> Perception:
+        """A fresh perception of the scenario's obstacles, sensing from the front bumper of `body`."""
         return Perception(list(self.obstacles), self.reveal, self.reveal_ttc_s, self.reveal_distance_m,
-                          [np.asarray(o, float) for o in self.occluders], self.reveal_together)
+                          [np.asarray(o, float) for o in self.occluders], self.reveal_together,
+                          body or VehicleParams())
 
     def with_overrides(self, mu: float | None = None, ttc_s: float | None = None,
                        speed_mps: float | None = None) -> Scenario:
-        """The scenario with `--mu`, `--ttc`, `--speed` applied (None keeps the file's value)."""
+        """The scenario with `--mu`, `--ttc`, `--speed` applied (None keeps the file's value).
+
+        Each value must pass the same rule as the file's key (`mu`, `reveal.ttc_s`, `speed_mps`)."""
         changes: dict[str, float] = {}
         if mu is not None:
-            if not 0 < mu <= 3:
-                raise ValueError(f"--mu {mu}: must be in (0, 3]")
-            changes["mu"] = float(mu)
+            changes["mu"] = SCENARIO["mu"].check(mu, "--mu")
         if ttc_s is not None:
-            if not ttc_s > 0:
-                raise ValueError(f"--ttc {ttc_s}: must be > 0")
-            changes["reveal_ttc_s"] = float(ttc_s)
+            changes["reveal_ttc_s"] = REVEAL["ttc_s"].check(ttc_s, "--ttc")
         if speed_mps is not None:
-            if not speed_mps > 0:
-                raise ValueError(f"--speed {speed_mps}: must be > 0")
-            changes["speed_mps"] = float(speed_mps)
+            changes["speed_mps"] = SCENARIO["speed_mps"].check(speed_mps, "--speed")
         return dataclasses.replace(self, **changes)
 
 
@@ -72,7 +78,7 @@ def available() -> list[str]:
 
 
 def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a scenario TOML file by path."""
+    """A built-in scenario by name, or a scenario TOML file by path, checked completely (module docstring)."""
     path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
     if not path.is_file():
         raise ValueError(f"unknown scenario {name_or_path!r}; built-in: {', '.join(available())}")
@@ -87,42 +93,224 @@ def load(name_or_path: str) -> Scenario:
         raise ValueError(f"{path}: {err}") from err
 
 
-def _number(d: dict, key: str, default: float | None = None, positive: bool = True) -> float:
-    if key not in d and default is None:
-        raise ValueError(f"missing field {key!r}")
-    value = d.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"field {key!r} = {value!r} must be a finite number")
-    if positive and value <= 0:
-        raise ValueError(f"field {key!r} = {value!r} must be > 0")
-    return float(value)
+# --- checks -----------------------------------------------------------------------------------------
+# A check takes (value, key path) and returns the value to use (numbers as float), or raises ValueError
+# "<key path> = <value>: must be <rule>".
+Check = Callable[[Any, str], Any]
+REQUIRED = object()  # default of a key that must be given
+OPTIONAL = object()  # default of a key that may be left out: the constructor's default applies
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a table: its check and its default (REQUIRED, OPTIONAL, or a value, checked as well)."""
+
+    check: Check
+    default: Any = REQUIRED
+
+
+def _bad(where: str, value: Any, rule: str) -> ValueError:
+    return ValueError(f"{where} = {value!r}: must be {rule}")
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def number(gt: float | None = None, ge: float | None = None, le: float | None = None,
+           allow_inf: bool = False) -> Check:
+    """A number (int or float, not bool) within the given bounds, finite (or +inf, with `allow_inf`)."""
+    bounds = [f"{op} {b:g}" for op, b in ((">", gt), (">=", ge), ("<=", le)) if b is not None]
+    rule = " ".join(filter(None, ["a finite number", " and ".join(bounds), "or inf" if allow_inf else ""]))
+
+    def check(value: Any, where: str) -> float:
+        # bool is an int subclass, but `x_m = true` is a mistake, not 1 m
+        if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+            raise _bad(where, value, rule)
+        if ((math.isinf(value) and not (allow_inf and value > 0)) or (gt is not None and not value > gt)
+                or (ge is not None and not value >= ge) or (le is not None and not value <= le)):
+            raise _bad(where, value, rule)
+        return float(value)
+
+    return check
+
+
+def text(value: Any, where: str) -> str:
+    if not isinstance(value, str):
+        raise _bad(where, value, "a string")
+    return value
+
+
+def boolean(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise _bad(where, value, "a TOML boolean (true or false)")
+    return value
+
+
+def one_of(*choices: str) -> Check:
+    def check(value: Any, where: str) -> str:
+        if not isinstance(value, str) or value not in choices:
+            raise _bad(where, value, f"one of {', '.join(map(repr, choices))}")
+        return value
+
+    return check
+
+
+def row(*checks: Check, rule: str) -> Check:
+    """A fixed-length list, element i passing checks[i]; the error names the whole row."""
+    def check(value: Any, where: str) -> list:
+        if not isinstance(value, list) or len(value) != len(checks):
+            raise _bad(where, value, rule)
+        try:
+            return [c(v, where) for c, v in zip(checks, value, strict=True)]
+        except ValueError:
+            raise _bad(where, value, rule) from None
+
+    return check
+
+
+def array_of(item: Check, min_len: int = 0, rule: str = "an array",
+             cross: Callable[[list, str], None] | None = None) -> Check:
+    """A list of at least `min_len` items, each passing `item` (key path `where[i]`), then `cross`."""
+    def check(value: Any, where: str) -> list:
+        if not isinstance(value, list) or len(value) < min_len:
+            raise _bad(where, value, rule)
+        out = [item(v, f"{where}[{i}]") for i, v in enumerate(value)]
+        if cross is not None:
+            cross(out, where)
+        return out
+
+    return check
+
+
+def table(schema: dict[str, Key], cross: Callable[[dict, str], None] | None = None) -> Check:
+    """A table with only the keys of `schema`, each passing its check (defaults filled in), then `cross`."""
+    def check(value: Any, where: str) -> dict:
+        if not isinstance(value, dict):
+            raise _bad(where, value, "a table")
+        for key in value:
+            if key not in schema:
+                raise ValueError(f"{_join(where, key)} = {value[key]!r}: unknown key; known keys"
+                                 f"{' of ' + where if where else ''}: {', '.join(schema)}")
+        out = {}
+        for key, spec in schema.items():
+            path = _join(where, key)
+            if key in value:
+                out[key] = spec.check(value[key], path)
+            elif spec.default is REQUIRED:
+                raise ValueError(f"{path}: missing (required)")
+            elif spec.default is not OPTIONAL:
+                out[key] = spec.check(spec.default, path)
+        if cross is not None:
+            cross(out, where)
+        return out
+
+    return check
+
+
+def map_of(item: Check) -> Check:
+    """A free-form table: any keys, each value passing `item`."""
+    def check(value: Any, where: str) -> dict:
+        if not isinstance(value, dict):
+            raise _bad(where, value, "a table")
+        return {k: item(v, _join(where, k)) for k, v in value.items()}
+
+    return check
+
+
+# --- cross-field rules ------------------------------------------------------------------------------
+def _road_rules(road: dict, where: str) -> None:
+    left, right = road["left_edge_m"], road["right_edge_m"]
+    if not left > right:
+        raise ValueError(f"{where}.left_edge_m = {left!r}: must be > {where}.right_edge_m = {right!r}")
+    # one path segment per piece; the prediction model has a fixed number of segment slots
+    slots = ControllerSettings().n_path_segments
+    pieces = road["pieces"]
+    if len(pieces) > slots:
+        raise ValueError(f"{where}.pieces = {pieces!r}: {len(pieces)} pieces, but the prediction model has "
+                         f"only {slots} path-segment slots (ControllerSettings.n_path_segments)")
+
+
+def _unique_names(items: list[dict], where: str) -> None:
+    first: dict[str, int] = {}
+    for i, item in enumerate(items):
+        name = item["name"]
+        if name in first:
+            raise ValueError(f"{where}[{i}].name = {name!r}: duplicate of {where}[{first[name]}].name "
+                             "(perception is keyed by name)")
+        first[name] = i
+
+
+def _scenario_rules(d: dict, where: str) -> None:
+    left, right = d["road"]["left_edge_m"], d["road"]["right_edge_m"]
+    if not right < d["ego_y_m"] < left:
+        raise ValueError(f"ego_y_m = {d['ego_y_m']!r}: must be between road.right_edge_m = {right!r} and "
+                         f"road.left_edge_m = {left!r}")
+
+
+# --- the file format: one line per key --------------------------------------------------------------
+ROAD = {
+    "pieces": Key(array_of(row(number(gt=0), number(), rule="[length_m > 0, curvature_1pm], finite numbers"),
+                           min_len=1, rule="a non-empty array of [length_m, curvature_1pm] rows"),
+                  [[1000.0, 0.0]]),
+    "left_edge_m": Key(number(), 5.25),
+    "right_edge_m": Key(number(), -1.75),
+}
+REVEAL = {
+    "kind": Key(one_of(*REVEAL_KINDS), "ttc"),
+    "ttc_s": Key(number(gt=0), 2.0),
+    "distance_m": Key(number(gt=0), 60.0),
+    "together": Key(boolean, False),
+}
+OBSTACLE = {  # the fields of scenarios.world.Obstacle; OPTIONAL ones take its defaults
+    "name": Key(text),
+    "x_m": Key(number()),
+    "y_m": Key(number()),
+    "length_m": Key(number(gt=0), OPTIONAL),
+    "width_m": Key(number(gt=0), OPTIONAL),
+    "heading_rad": Key(number(), OPTIONAL),
+    "vx_mps": Key(number(), OPTIONAL),
+    "vy_mps": Key(number(), OPTIONAL),
+    "start_s": Key(number(ge=0), OPTIONAL),
+    "radius_m": Key(number(ge=0), OPTIONAL),  # 0: circumscribed circle of the box
+}
+OCCLUDER = {
+    "polygon": Key(array_of(row(number(), number(), rule="[x_m, y_m], finite numbers"), min_len=3,
+                            rule="an array of >= 3 [x_m, y_m] points")),
+}
+SCENARIO = {
+    "name": Key(text, ""),  # empty: the file's stem
+    "description": Key(text, ""),
+    "mu": Key(number(gt=0, le=3)),
+    "speed_mps": Key(number(gt=0)),
+    "duration_s": Key(number(gt=0, le=MAX_DURATION_S), 10.0),
+    "goal_s_m": Key(number(gt=0, allow_inf=True), math.inf),  # inf: no goal
+    "ego_y_m": Key(number(), 0.0),
+    "road": Key(table(ROAD, _road_rules), {}),
+    "reveal": Key(table(REVEAL), {}),
+    "obstacles": Key(array_of(table(OBSTACLE), rule="an array of tables ([[obstacles]])",
+                              cross=_unique_names), []),
+    "occluders": Key(array_of(table(OCCLUDER), rule="an array of tables ([[occluders]])"), []),
+    "facts": Key(map_of(text), {}),
+}
 
 
 def _from_dict(d: dict, path: Path) -> Scenario:
-    known = {"name", "description", "mu", "speed_mps", "duration_s", "goal_s_m", "road", "reveal",
-             "obstacles", "occluders", "facts", "ego_y_m"}
-    unknown = set(d) - known
-    if unknown:
-        raise ValueError(f"unknown field(s) {sorted(unknown)}; known: {sorted(known)}")
-    mu = _number(d, "mu")
-    if mu > 3:
-        raise ValueError(f"field 'mu' = {mu} must be <= 3")
-    road = d.get("road", {})
-    pieces = [tuple(p) for p in road.get("pieces", [[1000.0, 0.0]])]
-    ref = ReferencePath.from_pieces(pieces, left_edge_m=road.get("left_edge_m", 5.25),
-                                    right_edge_m=road.get("right_edge_m", -1.75))
-    reveal = d.get("reveal", {})
-    try:
-        obstacles = tuple(Obstacle(**o) for o in d.get("obstacles", []))
-    except TypeError as err:
-        raise ValueError(f"bad [[obstacles]] entry: {err}") from err
+    t = table(SCENARIO, _scenario_rules)(d, "")
+    road, reveal = t["road"], t["reveal"]
+    obstacles = []
+    for i, o in enumerate(t["obstacles"]):
+        try:
+            obstacles.append(Obstacle(**o))
+        except ValueError as err:
+            raise ValueError(f"obstacles[{i}]: {err}") from err
     return Scenario(
-        name=d.get("name", path.stem), description=d.get("description", ""), mu=mu,
-        speed_mps=_number(d, "speed_mps"), duration_s=_number(d, "duration_s", 10.0),
-        goal_s_m=_number(d, "goal_s_m", math.inf), path=ref, obstacles=obstacles,
-        reveal=reveal.get("kind", "ttc"), reveal_ttc_s=float(reveal.get("ttc_s", 2.0)),
-        reveal_distance_m=float(reveal.get("distance_m", 60.0)),
-        occluders=tuple(np.asarray(o["polygon"], float) for o in d.get("occluders", [])),
-        facts=dict(d.get("facts", {})), ego_y_m=float(d.get("ego_y_m", 0.0)),
-        reveal_together=bool(reveal.get("together", False)),
+        name=t["name"] or path.stem, description=t["description"], mu=t["mu"], speed_mps=t["speed_mps"],
+        duration_s=t["duration_s"], goal_s_m=t["goal_s_m"],
+        path=ReferencePath.from_pieces([tuple(p) for p in road["pieces"]], left_edge_m=road["left_edge_m"],
+                                       right_edge_m=road["right_edge_m"]),
+        obstacles=tuple(obstacles), reveal=reveal["kind"], reveal_ttc_s=reveal["ttc_s"],
+        reveal_distance_m=reveal["distance_m"], reveal_together=reveal["together"],
+        occluders=tuple(np.asarray(o["polygon"], float) for o in t["occluders"]),
+        facts=t["facts"], ego_y_m=t["ego_y_m"],
     )

@@ -54,11 +54,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if res.summary["success"] or not args.strict else 1
 
 
+def _controllers(text: str) -> list[str]:
+    """A comma-separated controller list, each name checked (one line naming the bad one)."""
+    from scenarios.closed_loop import CONTROLLERS
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in CONTROLLERS]
+    if bad or not names:
+        raise ValueError(f"unknown controller(s) {bad or [text]}; choose from {', '.join(CONTROLLERS)}")
+    return names
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.runner import compare
 
     out = Path(args.out or f"results/{args.scenario}")
-    compare(args.scenario, args.controllers.split(","), out, backend=args.backend, seed=args.seed,
+    compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
             latency=args.latency)
     return 0
@@ -81,8 +92,10 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     from scenarios.runner import DEMO_SCENARIOS
 
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else DEMO_SCENARIOS
-    run_campaign(Path(args.out), scenarios, tuple(args.controllers.split(",")), args.seeds, args.backend,
-                 args.samples)
+    if args.seeds < 1 or args.jobs < 1:
+        raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
+    run_campaign(Path(args.out), scenarios, tuple(_controllers(args.controllers)), args.seeds, args.backend,
+                 args.samples, args.jobs, args.first_seed)
     return 0
 
 
@@ -111,6 +124,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from scenarios.closed_loop import CONTROLLERS as CONTROLLER_NAMES
+
     parser = argparse.ArgumentParser(prog="mmppi", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -128,13 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="one closed-loop run: summary.json, trace.npz and figures")
     _add_run_options(p)
-    p.add_argument("--controller", default="mmppi", choices=("mmppi", "mppi", "nlp"))
+    p.add_argument("--controller", default="mmppi", choices=CONTROLLER_NAMES,
+                   help="mmppi; mppi (the paper's baseline); mppi-zero (baseline + zero-noise sample); "
+                        "mmppi-reroll (the nominal-reroll combination); nlp (default: %(default)s)")
     p.add_argument("--strict", action="store_true", help="exit 1 when the run does not succeed")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("compare", help="several controllers on one scenario, side by side")
     _add_run_options(p)
-    p.add_argument("--controllers", default="mmppi,mppi,nlp", help="comma-separated (mmppi,mppi,nlp)")
+    p.add_argument("--controllers", default="mmppi,mppi,nlp",
+                   help=f"comma-separated, from {','.join(CONTROLLER_NAMES)} (default: %(default)s)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demo", help="MMPPI vs MPPI on the four reference scenarios (what `make demo` runs)")
@@ -144,7 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("campaign", help="several seeds per scenario and controller -> results.md")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=int, default=5, help="seeds per scenario and controller")
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed (default: %(default)s)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default: %(default)s)")
     p.add_argument("--scenarios", help="comma-separated (default: the four reference scenarios)")
     p.add_argument("--controllers", default="mmppi,mppi")
     p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))

@@ -26,20 +26,25 @@ from typing import Any
 
 import numpy as np
 
-from model.params import Limits, VehicleParams
-from model.vehicle import NX, State
+from mmppi.modes import MODES
+from mmppi.settings import ControllerSettings
+from model.params import Limits
+from model.vehicle import NX, Input, State
 from scenarios.catalog import Scenario
 from scenarios.metrics import StopDetector, clearance_m
 from scenarios.metrics import off_road as is_off_road
+from scenarios.prediction_params import prediction_vehicle
 
 PLANT_DT_S = 1e-3
-CONTROL_DT_S = 0.05
+#: The default control period (a run uses its controller's `settings.dt_s`).
+CONTROL_DT_S = ControllerSettings().dt_s
 CHECK_EVERY = 5  # plant steps between collision / off-road checks
 SIDESLIP_MIN_SPEED_MPS = 2.0
+CONTROLLERS = ("mmppi", "mppi", "mppi-zero", "mmppi-reroll", "nlp")
 TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
                 "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
                 "u_steer_rate_radps", "u_jerk_mps3", "solve_ms", "tcpa_s", "n_perceived", "fallback",
-                "w_prior", "w_brake", "w_accel", "w_evasive", "plan_cost")
+                *(f"w_{m}" for m in MODES), "modes_active", "guard", "ess", "temperature", "plan_cost")
 
 
 @dataclass
@@ -59,28 +64,28 @@ class RunResult:
 def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int = 0, samples: int = 2600,
                     settings: Any = None) -> Any:
     """A controller for the scenario: prediction model from the plant vehicle (`prediction_params`), the
-    scenario's friction known, reference speed = scenario speed."""
-    from mmppi.settings import ControllerSettings
-    from scenarios.prediction_params import prediction_vehicle
+    scenario's friction known, reference speed = scenario speed.
 
-    vehicle = prediction_vehicle(scenario.mu)
-    s = settings or ControllerSettings(backend=backend, seed=seed, samples=samples)
-    kwargs = dict(vehicle=vehicle, path=scenario.path, v_ref_mps=scenario.speed_mps)
-    if name == "mmppi":
-        from mmppi.controller import MultiModalMPPI
+    `name`: "mmppi", "mppi" (the paper's baseline), "mppi-zero" (the baseline plus a zero-noise sample),
+    "mmppi-reroll" (MMPPI with the "nominal-reroll" combination) or "nlp". `settings`: `MPPISettings` for the
+    sampling controllers (default: backend, seed and samples as given), `NLPSettings` for "nlp".
+    """
+    from mmppi.settings import MPPISettings
 
-        return MultiModalMPPI(s, **kwargs)
-    if name == "mppi":
-        from mmppi.controller import MPPI
-
-        return MPPI(s, **kwargs)
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+    kwargs = dict(vehicle=prediction_vehicle(scenario.mu), path=scenario.path, v_ref_mps=scenario.speed_mps)
     if name == "nlp":
-        try:
-            from mmppi.nlp import NLPController
-        except ImportError as err:
-            raise ValueError("controller 'nlp' is not available yet (NLP baseline issue)") from err
-        return NLPController(s, **kwargs)
-    raise ValueError(f"unknown controller {name!r}; choose mmppi, mppi or nlp")
+        from mmppi.nlp import NLPController, NLPSettings
+
+        return NLPController(settings if isinstance(settings, NLPSettings) else NLPSettings(), **kwargs)
+    from mmppi.controller import MPPI, MPPIZero, MultiModalMPPI
+
+    s = settings if isinstance(settings, MPPISettings) else MPPISettings(backend=backend, seed=seed,
+                                                                         samples=samples)
+    if name == "mmppi-reroll":
+        return MultiModalMPPI(s.replace(combination="nominal-reroll"), **kwargs)
+    return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
 
 
 def make_plant(kind: str, scenario: Scenario) -> Any:
@@ -102,15 +107,16 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     rng = np.random.default_rng(seed)
     ctl = make_controller(controller, scenario, backend, seed, samples, settings)
     sim = make_plant(plant, scenario)
-    veh, lim = VehicleParams(mu=scenario.mu), Limits()
-    perception = scenario.perception()
+    body, lim = prediction_vehicle(scenario.mu), Limits()  # the ego body and the command limits
+    perception = scenario.perception(body)
     path = scenario.path
     x0, y0, psi0 = (float(v) for v in path.point(0.0))
     sim.reset(x_m=x0 - math.sin(psi0) * scenario.ego_y_m, y_m=y0 + math.cos(psi0) * scenario.ego_y_m,
               psi_rad=psi0, speed_mps=scenario.speed_mps)
-
-    steps_per_ctrl = round(CONTROL_DT_S / PLANT_DT_S)
-    n_ctrl = int(math.ceil(scenario.duration_s / CONTROL_DT_S))
+    control_dt_s = ctl.settings.dt_s
+    steps_per_ctrl = round(control_dt_s / PLANT_DT_S)
+    first_obstacle_s = min((path.project(*ob.centre(0.0), ob.centre(0.0)[0]) for ob in scenario.obstacles),
+                           default=math.inf)
     cmd_steer = cmd_ax = 0.0
     u = np.zeros(2)
     theta = 0.0
@@ -118,11 +124,11 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     plans_xy, rollouts_xy, rollout_modes, selected = [], [], [], []
     events: dict[str, Any] = {}
     min_clear, off_road, collision, stop = math.inf, False, False, StopDetector()
-    reveal_step, solve_ms, modes_count = None, [], Counter()
+    reveal_step, solve_ms, invalid = None, [], ""
     end_reason = "timeout"
     wall0 = time.perf_counter()
 
-    for k in range(n_ctrl):
+    for k in range(int(math.ceil(scenario.duration_s / control_dt_s))):
         st = sim.state
         t = st.t_s
         theta = path.project(st.x_m, st.y_m, theta)
@@ -134,29 +140,32 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
                                                                                 0.02, 0.002]
         x_est[State.THETA], x_est[State.DELTA], x_est[State.AX] = theta, cmd_steer, cmd_ax
         speed = math.hypot(st.vx_mps, st.vy_mps)
+        if "speed_at_first_obstacle_mps" not in events and theta >= first_obstacle_s:
+            events["speed_at_first_obstacle_mps"] = speed
         perceived = perception.perceive(t, np.array([st.x_m, st.y_m]), st.psi_rad, speed)
         if len(perceived) and reveal_step is None:
             reveal_step, events["reveal_s"] = k, t
         plan = ctl.step(x_est, perceived)
         solve = plan.timings_ms.get("total", float("nan"))
         solve_ms.append(solve)
-        modes_count[plan.selected] += 1
         selected.append(plan.selected)
         plans_xy.append(plan.x_plan[:, [State.X, State.Y]].astype(np.float32))
         rollouts_xy.append(plan.rollouts[:, :, [State.X, State.Y]].astype(np.float32))
         rollout_modes.append(plan.rollout_modes)
-        weights = {m.name: m.weight for m in plan.modes}
         rows.append([t, st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps, st.steer_rad,
                      st.ax_mps2, st.ay_mps2, float(np.max(st.friction_usage)), st.sideslip_rad, theta,
-                     cmd_steer, cmd_ax, *plan.u_applied, solve, plan.tcpa_s, len(perceived),
-                     float(plan.fallback), *(weights.get(m, 0.0) for m in ("prior", "brake", "accel",
-                                                                           "evasive")), plan.cost])
+                     cmd_steer, cmd_ax, plan.u_applied[Input.DELTA_RATE], plan.u_applied[Input.JERK], solve,
+                     plan.tcpa_s, len(perceived), float(plan.fallback), *(plan.share(m) for m in MODES),
+                     float(bool(plan.modes_active_reason)), float(bool(plan.guard)), plan.ess,
+                     plan.temperature, plan.cost])
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
         for j in range(steps_per_ctrl):
             if j == delay:
                 u = plan.u_applied
-            cmd_steer = float(np.clip(cmd_steer + u[0] * PLANT_DT_S, -lim.max_steer_rad, lim.max_steer_rad))
-            cmd_ax = float(np.clip(cmd_ax + u[1] * PLANT_DT_S, lim.min_accel_mps2, lim.max_accel_mps2))
+            cmd_steer = float(np.clip(cmd_steer + u[Input.DELTA_RATE] * PLANT_DT_S, -lim.max_steer_rad,
+                                      lim.max_steer_rad))
+            cmd_ax = float(np.clip(cmd_ax + u[Input.JERK] * PLANT_DT_S, lim.min_accel_mps2,
+                                   lim.max_accel_mps2))
             try:
                 sim.step(cmd_steer, cmd_ax)
                 if not math.isfinite(sim.state.x_m + sim.state.vx_mps + sim.state.psi_rad):
@@ -166,11 +175,13 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
                 break
             if j % CHECK_EVERY == CHECK_EVERY - 1:
                 st = sim.state
-                gap = clearance_m(st.x_m, st.y_m, st.psi_rad, st.t_s, scenario.obstacles, veh)
+                gap = clearance_m(st.x_m, st.y_m, st.psi_rad, st.t_s, scenario.obstacles, body)
+                if math.isnan(gap) and not invalid:  # a metric that cannot be computed is never a success
+                    invalid = f"clearance not computable (NaN) at t = {st.t_s:.3f} s"
                 min_clear = min(min_clear, gap)
                 if gap < 0 and not collision:
                     collision, events["collision_s"] = True, st.t_s
-                if not off_road and is_off_road(st.x_m, st.y_m, st.psi_rad, path, theta):
+                if not off_road and is_off_road(st.x_m, st.y_m, st.psi_rad, path, theta, body):
                     off_road, events["off_road_s"] = True, st.t_s
         st = sim.state
         if end_reason == "plant_failure":
@@ -187,38 +198,67 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
         speed = math.hypot(st.vx_mps, st.vy_mps)
         if stop.update(st.t_s, speed):
             end_reason = "stopped"
+            events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
+                                                           < first_obstacle_s)
             break
         if progress and (k + 1) % 20 == 0:
             progress(f"  t = {st.t_s:4.1f} s  v = {speed * 3.6:5.1f} km/h  mode = {plan.selected:8s} "
                      f"solve = {np.mean(solve_ms[-20:]):6.2f} ms")
 
     trace = {name: np.array([r[i] for r in rows]) for i, name in enumerate(TRACE_FIELDS)}
+    outcome = {"collision": collision, "off_road": off_road, "end": end_reason, "min_clear": min_clear,
+               "invalid": invalid, "reveal_step": reveal_step}
+    summary = _summary(scenario, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
+                       outcome, events, plant, latency, time.perf_counter() - wall0)
+    return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
+                     events)
+
+
+def _summary(scenario: Scenario, controller: str, backend: str, seed: int, samples: int, ctl: Any, sim: Any,
+             trace: dict[str, np.ndarray], selected: list[str], solve_ms: list[float],
+             outcome: dict[str, Any], events: dict[str, Any], plant: str, latency: bool,
+             wall_s: float) -> dict[str, Any]:
+    """The run's `summary.json` content (DESIGN.md schema plus the mode shares and the ESS)."""
     st = sim.state
+    end, collision, off_road = outcome["end"], outcome["collision"], outcome["off_road"]
+    valid = not outcome["invalid"]
+    success = valid and not collision and not off_road and end in ("goal", "stopped")
     solve_arr = np.array(solve_ms)
-    success = (not collision and not off_road and end_reason in ("goal", "stopped"))
-    summary = {
+    after = slice(outcome["reveal_step"] or 0, None) if outcome["reveal_step"] is not None else slice(0, 0)
+    ess = trace["ess"][after]
+    ess = ess[np.isfinite(ess)]
+    min_clear = outcome["min_clear"]
+    moving = np.hypot(trace["vx_mps"], trace["vy_mps"]) > SIDESLIP_MIN_SPEED_MPS
+    return {
         "scenario": scenario.name, "controller": controller, "backend": backend, "seed": seed,
         "samples": samples, "horizon": ctl.settings.horizon, "mu": scenario.mu,
         "ttc_s": scenario.reveal_ttc_s if scenario.reveal == "ttc" else None,
-        "success": bool(success), "collision": bool(collision), "off_road": bool(off_road),
-        "loss_of_control": sim.loss_of_control is not None, "end": end_reason,
+        "success": bool(success), "valid": valid, "invalid_reason": outcome["invalid"] or None,
+        "collision": bool(collision), "off_road": bool(off_road),
+        "loss_of_control": sim.loss_of_control is not None, "end": end,
         "min_clearance_m": float(min_clear) if math.isfinite(min_clear) else None,
         # sideslip is ill-defined near standstill: counted above SIDESLIP_MIN_SPEED_MPS only
-        "max_abs_sideslip_deg": float(np.degrees(np.abs(np.where(
-            np.hypot(trace["vx_mps"], trace["vy_mps"]) > SIDESLIP_MIN_SPEED_MPS, trace["sideslip_rad"], 0.0)
-        ).max())),
+        "max_abs_sideslip_deg": float(np.degrees(np.abs(np.where(moving, trace["sideslip_rad"], 0.0)).max())),
         "max_abs_yaw_rate_radps": float(np.abs(trace["r_radps"]).max()),
         "max_lateral_accel_mps2": float(np.abs(trace["ay_mps2"]).max()),
-        "final_speed_mps": float(math.hypot(st.vx_mps, st.vy_mps)), "stopped": end_reason == "stopped",
+        "initial_speed_mps": float(scenario.speed_mps),
+        "final_speed_mps": float(math.hypot(st.vx_mps, st.vy_mps)), "stopped": end == "stopped",
+        "stopped_before_first_obstacle": bool(events.get("stopped_before_first_obstacle", False)),
+        "speed_at_first_obstacle_mps": events.get("speed_at_first_obstacle_mps"),
         "sim_time_s": float(st.t_s),
         "solve_ms": {"mean": float(solve_arr.mean()), "p50": float(np.percentile(solve_arr, 50)),
                      "p99": float(np.percentile(solve_arr, 99)), "max": float(solve_arr.max())},
-        "modes_selected": dict(modes_count), "plant": plant, "latency_mode": latency,
-        "wall_time_s": time.perf_counter() - wall0, "events": events,
+        "modes_selected": dict(Counter(selected)),
+        # each mode's share of the weight after the reveal: its largest and its mean over the steps
+        "mode_share_max": {m: float(trace[f"w_{m}"][after].max(initial=0.0)) for m in MODES},
+        "mode_share_mean": {m: float(trace[f"w_{m}"][after].mean()) if len(trace[f"w_{m}"][after]) else 0.0
+                            for m in MODES},
+        "modes_active_steps": int(trace["modes_active"].sum()), "guard_steps": int(trace["guard"].sum()),
+        "fallback_steps": int(trace["fallback"].sum()),
+        "ess_after_reveal": {"median": float(np.median(ess)), "min": float(ess.min())} if len(ess) else None,
+        "plant": plant, "latency_mode": latency, "wall_time_s": wall_s, "events": events,
         "version": _version(),
     }
-    return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
-                     events)
 
 
 def _version() -> str:

@@ -6,13 +6,18 @@ from pathlib import Path
 
 import numpy as np
 
+from mmppi.modes import MODES
 from scenarios.catalog import Scenario
 from scenarios.closed_loop import RunResult
 
 MODE_COLOURS = {"prior": "tab:blue", "brake": "tab:red", "accel": "tab:green", "evasive": "tab:orange",
                 "fallback": "k"}
-MODE_ORDER = ("prior", "brake", "accel", "evasive")
-CONTROLLER_COLOURS = {"mmppi": "tab:blue", "mppi": "tab:red", "nlp": "tab:purple"}
+CONTROLLER_COLOURS = {"mmppi": "tab:blue", "mppi": "tab:red", "nlp": "tab:purple", "mppi-zero": "tab:pink",
+                      "mmppi-reroll": "tab:cyan"}
+
+
+def _metres(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f} m"
 
 
 def _plt():
@@ -65,7 +70,7 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
         draw_road(ax, scenario, s_max=x_hi + 20)
         draw_obstacles(ax, scenario, t)
         for xy, m in zip(result.rollouts_xy[k], result.rollout_modes[k], strict=True):
-            ax.plot(xy[:, 0], xy[:, 1], color=MODE_COLOURS[MODE_ORDER[int(m)]], lw=0.5, alpha=0.35)
+            ax.plot(xy[:, 0], xy[:, 1], color=MODE_COLOURS[MODES[int(m)]], lw=0.5, alpha=0.35)
         ax.plot(tr["x_m"][: k + 1], tr["y_m"][: k + 1], "k-", lw=1.8, label="executed")
         ax.plot(result.plans_xy[k][:, 0], result.plans_xy[k][:, 1], "m-", lw=2.0, label="plan")
         ax.plot(tr["x_m"][k], tr["y_m"][k], "ko", ms=4)
@@ -80,27 +85,41 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
     axes[-1, 0].set_xlabel("X [m]")
     s = result.summary
     fig.suptitle(f"{s['scenario']} - {s['controller']}: {'success' if s['success'] else 'FAIL'} "
-                 f"({s['end']}), min clearance {s['min_clearance_m']:.2f} m", fontsize=11)
+                 f"({s['end']}), min clearance {_metres(s['min_clearance_m'])}", fontsize=11)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def plot_timeseries(results: list[RunResult], path: Path) -> Path:
-    """Speed, steering, ax, sideslip, yaw rate, friction usage (and mode weights) over time."""
+    """Speed, steering, ax, sideslip, yaw rate, friction usage, the mode shares of the multi-modal runs and
+    the effective sample size over time."""
     plt = _plt()
-    fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
+    fig, axes = plt.subplots(4, 2, figsize=(12, 10.5), sharex=True)
     panels = [("vx_mps", 3.6, "speed [km/h]"), ("steer_rad", np.degrees(1.0), "road-wheel steer [deg]"),
               ("ax_mps2", 1.0, "a_x [m/s^2]"), ("sideslip_rad", np.degrees(1.0), "sideslip [deg]"),
               ("r_radps", 1.0, "yaw rate [rad/s]"), ("friction_use", 1.0, "max tyre friction use [-]")]
+    ax_share, ax_ess = axes[3]
+    styles = ("-", "--", ":", "-.")
+    multimodal = [r for r in results if r.summary["controller"].startswith("mmppi")]
     for res in results:
         tr, name = res.trace, res.summary["controller"]
         colour = CONTROLLER_COLOURS.get(name)
-        for ax, (key, scale, label) in zip(axes.ravel(), panels, strict=True):
+        for ax, (key, scale, label) in zip(axes.ravel(), panels, strict=False):
             ax.plot(tr["t_s"], tr[key] * scale, color=colour, label=name)
             ax.set_ylabel(label)
+        ax_ess.plot(tr["t_s"], tr["ess"], color=colour, label=name)
         if "reveal_s" in res.events:
             for ax in axes.ravel():
                 ax.axvline(res.events["reveal_s"], color=colour, ls=":", lw=0.8)
+    for res, style in zip(multimodal, styles, strict=False):
+        tr = res.trace
+        for m in MODES:
+            ax_share.plot(tr["t_s"], tr[f"w_{m}"], color=MODE_COLOURS[m], ls=style,
+                          label=f"{m} ({res.summary['controller']})")
+    ax_share.set(ylabel="mode share of the weight", ylim=(-0.05, 1.05))
+    if multimodal:
+        ax_share.legend(fontsize=7, ncol=2)
+    ax_ess.set(ylabel="effective sample size", yscale="log")
     axes[2, 1].axhline(1.0, color="k", ls="--", lw=0.8)
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
@@ -122,7 +141,7 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
     for res in results:
         s = res.summary
         label = (f"{s['controller']}: {'success' if s['success'] else 'FAIL'} ({s['end']}), clearance "
-                 f"{s['min_clearance_m']:.2f} m, solve {s['solve_ms']['mean']:.1f} ms")
+                 f"{_metres(s['min_clearance_m'])}, solve {s['solve_ms']['mean']:.1f} ms")
         ax.plot(res.trace["x_m"], res.trace["y_m"], color=CONTROLLER_COLOURS.get(s["controller"]), lw=2,
                 label=label)
     ax.set(xlabel="X [m]", ylabel="Y [m]", title=scenario.name)
@@ -131,10 +150,12 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
     ax2 = fig.add_subplot(2, 1, 2)
     if mm:
         tr = mm[0].trace
-        for m in MODE_ORDER:
+        for m in MODES:
             ax2.plot(tr["t_s"], tr[f"w_{m}"], color=MODE_COLOURS[m], label=m)
-        ax2.set(xlabel="t [s]", ylabel="MMPPI mode weight", ylim=(-0.05, 1.05))
-        ax2.legend(fontsize=8, ncol=4)
+        active = tr["modes_active"] > 0
+        ax2.fill_between(tr["t_s"], 0, 1, where=active, color="0.9", step="mid", label="modes active")
+        ax2.set(xlabel="t [s]", ylabel="MMPPI mode share of the weight", ylim=(-0.05, 1.05))
+        ax2.legend(fontsize=8, ncol=5)
     fig.tight_layout()
     return _save(fig, path)
 

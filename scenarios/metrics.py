@@ -1,8 +1,9 @@
 """Safety metrics of a closed-loop run, evaluated on the plant state (also usable on crafted traces).
 
-* `clearance_m`: smallest gap [m] between the ego collision circles (the controller's own body model:
-  `VehicleParams.ego_radius_m` at the two offsets) and the obstacles' *true* shapes; < 0 is a collision.
-* `off_road`: a corner of the true ego body (4.508 m x 1.610 m) beyond a road edge.
+* `clearance_m`: smallest gap [m] between the ego collision circles (the controller's own body model,
+  derived from the body size: `VehicleParams.ego_circle_offsets_m`, `ego_radius_m`) and the obstacles'
+  *true* shapes; < 0 is a collision.
+* `off_road`: a corner of the true ego body (`VehicleParams.body_corners_m`) beyond a road edge.
 * `StopDetector`: stopped once the speed stays below `STOP_SPEED_MPS` for `STOP_HOLD_S`.
 """
 
@@ -15,15 +16,15 @@ import numpy as np
 
 from model.params import VehicleParams
 from model.path import ReferencePath
-from scenarios.world import EGO_LENGTH_M, EGO_WIDTH_M, Obstacle, box_corners, point_polygon_distance
+from scenarios.world import Obstacle, body_corners_world, point_polygon_distance
 
 STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
 
 
 def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.ndarray, float]:
-    """Centres (2, 2) and radius [m] of the ego collision circles at pose (x, y, psi)."""
+    """Centres (n, 2) and radius [m] of the ego collision circles at pose (x, y, psi)."""
     c, s = math.cos(psi), math.sin(psi)
-    offs = np.array([veh.ego_offset_front_m, veh.ego_offset_rear_m])
+    offs = np.array(veh.ego_circle_offsets_m)
     return np.stack([x + offs * c, y + offs * s], axis=1), veh.ego_radius_m
 
 
@@ -35,9 +36,10 @@ def clearance_m(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obs
     return min(gaps, default=math.inf)
 
 
-def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: float) -> bool:
+def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: float,
+             veh: VehicleParams | None = None) -> bool:
     """Whether a corner of the ego body is beyond a road edge (lateral offsets from the path)."""
-    corners = box_corners(np.array([x, y]), psi, EGO_LENGTH_M, EGO_WIDTH_M)
+    corners = body_corners_world(x, y, psi, veh or VehicleParams())
     s_here = path.project(x, y, s_guess_m)
     offsets = [path.lateral_offset(cx, cy, s_here) for cx, cy in corners]
     return max(offsets) > path.left_edge_m or min(offsets) < path.right_edge_m

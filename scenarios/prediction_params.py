@@ -1,10 +1,12 @@
 """The controller's prediction-model parameters, taken from the plant vehicle (nothing tuned per scenario).
 
-The prediction model (`model.VehicleParams`) gets the plant's mass, yaw inertia, axle positions, CoG height
-and drag, its tyres' axle cornering stiffness at the static loads (the slope dF_y/d alpha at alpha = 0 of
-the plant's Magic-Formula tyre, two tyres per axle), and the scenario's road friction. The rest (ego
-collision circles, brake and drive splits) keep `VehicleParams` defaults: the plant is rear-wheel drive
-like the default, and its ABS-controlled brakes are what the default's ideal EBD approximates.
+The prediction model (`model.VehicleParams`) gets the plant's mass, yaw inertia, axle positions, CoG
+height, drag and body size (the one source of the ego's size in a scenario: its collision circles, its
+road-edge corners, the perception's front bumper and the metrics all derive from it), its tyres' axle
+cornering stiffness at the static loads (the slope dF_y/d alpha at alpha = 0 of the plant's Magic-Formula
+tyre, two tyres per axle), and the scenario's road friction. The rest (brake and drive splits) keep
+`VehicleParams` defaults: the plant is rear-wheel drive like the default, and its ABS-controlled brakes are
+what the default's ideal EBD approximates.
 """
 
 from __future__ import annotations
@@ -39,4 +41,6 @@ def prediction_vehicle(mu: float, plant: PlantParams | None = None) -> VehiclePa
     c_f, c_r = axle_cornering_stiffness_npr(plant)
     return VehicleParams(mass_kg=ch.mass_kg, yaw_inertia_kgm2=ch.yaw_inertia_kgm2, lf_m=ch.lf_m, lr_m=ch.lr_m,
                          cog_height_m=ch.cog_height_m, cornering_stiffness_front_npr=c_f,
-                         cornering_stiffness_rear_npr=c_r, mu=mu, drag_coeff_kgpm=ch.drag_coeff_kgpm)
+                         cornering_stiffness_rear_npr=c_r, mu=mu, drag_coeff_kgpm=ch.drag_coeff_kgpm,
+                         body_length_m=ch.length_m, body_width_m=ch.width_m,
+                         body_centre_ahead_of_cog_m=ch.body_centre_ahead_of_cog_m)

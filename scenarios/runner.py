@@ -1,12 +1,18 @@
 """Runs that write files: one run (`mmppi run`), a side-by-side comparison (`mmppi compare`), the demo.
 
-Each run directory holds `summary.json` (schema in ../shared/DESIGN.md), `trace.npz` (the 20 Hz time
-series of `scenarios.closed_loop.TRACE_FIELDS`, plus the planned positions per step) and figures.
+Each run directory holds `summary.json` (schema in docs/closed_loop.md), `trace.npz` (the 20 Hz time
+series of `scenarios.closed_loop.TRACE_FIELDS`, plus the planned positions per step) and figures. The
+summary is written last and atomically, so a run that crashed while writing its figures leaves no summary
+that claims anything; it is strict JSON (a non-finite number becomes null, with the key listed under
+`non_finite`).
 """
 
 from __future__ import annotations
 
 import json
+import math
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -19,26 +25,70 @@ from scenarios.figures import plot_compare, plot_snapshots, plot_timeseries
 DEMO_SCENARIOS = ("dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu")
 
 
+def json_safe(obj: Any, where: str = "", bad: list[str] | None = None) -> Any:
+    """`obj` with every non-finite float replaced by None (its key path appended to `bad`); numpy scalars
+    become Python numbers."""
+    bad = [] if bad is None else bad
+    if isinstance(obj, dict):
+        return {k: json_safe(v, f"{where}.{k}" if where else str(k), bad) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v, f"{where}[{i}]", bad) for i, v in enumerate(obj)]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        bad.append(where)
+        return None
+    return obj
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
+    """Write `data` as strict JSON (non-finite numbers as null, listed under `non_finite`) via a temporary
+    file and an atomic rename: readers see the old file or the whole new one."""
+    bad: list[str] = []
+    safe = json_safe(data, bad=bad)
+    if bad:
+        safe["non_finite"] = bad
+    return write_text_atomic(path, json.dumps(safe, indent=2, allow_nan=False) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> Path:
+    """Write `text` via a temporary file in the same directory and an atomic rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
 def write_run(result: RunResult, scenario: catalog.Scenario, out_dir: Path, figures: bool = True) -> Path:
+    """The run's trace, figures and, last, its summary (see the module docstring)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+    stale = out_dir / "summary.json"
+    if stale.exists():
+        stale.unlink()  # a crash below must not leave an older run's summary behind
     np.savez_compressed(out_dir / "trace.npz", plans_xy=result.plans_xy,
                         selected=np.array(result.selected), **result.trace)
     if figures:
         plot_snapshots(result, scenario, out_dir / "snapshots.png")
         plot_timeseries([result], out_dir / "timeseries.png")
+    write_json_atomic(out_dir / "summary.json", result.summary)
     return out_dir
 
 
 def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", seed: int = 0,
             samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
             speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
-            out_dir: Path | None = None, verbose: bool = True) -> RunResult:
+            out_dir: Path | None = None, verbose: bool = True, settings: Any = None) -> RunResult:
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = print if verbose else None
     if verbose:
         print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
-    result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say)
+    result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
+                             settings=settings)
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:
@@ -64,11 +114,15 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, **kwargs:
 
 def _one_line(s: dict[str, Any]) -> str:
     clear = s["min_clearance_m"]
-    return (f"  -> {'SUCCESS' if s['success'] else 'FAIL'} ({s['end']}), min clearance "
+    verdict = "SUCCESS" if s["success"] else "FAIL" if s.get("valid", True) else "INVALID"
+    shares = ", ".join(f"{m} {v:.2f}" for m, v in s.get("mode_share_max", {}).items() if v > 0)
+    return (f"  -> {verdict} ({s['end']}), min clearance "
             f"{'n/a' if clear is None else f'{clear:.2f} m'}, "
             f"max |beta| {s['max_abs_sideslip_deg']:.1f} deg, "
             f"final speed {s['final_speed_mps'] * 3.6:.0f} km/h, solve mean {s['solve_ms']['mean']:.2f} ms "
-            f"p99 {s['solve_ms']['p99']:.2f} ms, wall {s['wall_time_s']:.1f} s")
+            f"p99 {s['solve_ms']['p99']:.2f} ms, wall {s['wall_time_s']:.1f} s"
+            + (f"\n     largest mode shares after the reveal: {shares}" if shares else "")
+            + (f"\n     invalid: {s['invalid_reason']}" if s.get("invalid_reason") else ""))
 
 
 def results_table(rows: list[dict[str, Any]]) -> str:

@@ -15,12 +15,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import numbers
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-EGO_LENGTH_M = 4.508  # body of the default car (CommonRoad vehicle 2)
-EGO_WIDTH_M = 1.610
+from model.params import VehicleParams
+
+REVEAL_KINDS = ("ttc", "distance", "visible", "always")
 
 
 @dataclass(frozen=True)
@@ -37,10 +39,24 @@ class Obstacle:
     radius_m: float = 0.0  # controller circle; 0 = circumscribed circle of the box
 
     def __post_init__(self) -> None:
+        """Checks every field (numbers finite, sizes > 0, radius >= 0) and fills in the default radius."""
+        if not isinstance(self.name, str):
+            raise ValueError(f"Obstacle name = {self.name!r}: must be a string")
+        for f in fields(self):
+            if f.name == "name":
+                continue
+            value = getattr(self, f.name)
+            # bool is an int subclass, but `x_m = true` is a mistake, not 1 m
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ValueError(f"Obstacle {self.name!r}: {f.name} = {value!r} must be a finite number")
+            object.__setattr__(self, f.name, float(value))
         for name in ("length_m", "width_m"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"Obstacle {self.name!r}: {name} = {getattr(self, name)} must be > 0")
-        if self.radius_m <= 0:
+                raise ValueError(f"Obstacle {self.name!r}: {name} = {getattr(self, name)!r} must be > 0")
+        if self.radius_m < 0:
+            raise ValueError(f"Obstacle {self.name!r}: radius_m = {self.radius_m!r} must be >= 0 "
+                             "(0: circumscribed circle)")
+        if self.radius_m == 0:
             object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m, self.width_m))
 
     def centre(self, t_s: float) -> np.ndarray:
@@ -53,6 +69,19 @@ class Obstacle:
     def polygon(self, t_s: float) -> np.ndarray:
         """(4, 2) corners of the true shape at time t."""
         return box_corners(self.centre(t_s), self.heading_rad, self.length_m, self.width_m)
+
+
+def body_corners_world(x_m: float, y_m: float, psi_rad: float, veh: VehicleParams) -> np.ndarray:
+    """(4, 2) world positions of the ego body corners (`VehicleParams.body_corners_m`) at a CoG pose."""
+    c, s = math.cos(psi_rad), math.sin(psi_rad)
+    local = np.array(veh.body_corners_m, dtype=float)
+    return np.array([x_m, y_m]) + local @ np.array([[c, s], [-s, c]])
+
+
+def front_bumper(x_m: float, y_m: float, psi_rad: float, veh: VehicleParams) -> np.ndarray:
+    """(2,) world position of the middle of the ego's front bumper (the sensor of the perception)."""
+    ahead = veh.body_centre_ahead_of_cog_m + 0.5 * veh.body_length_m
+    return np.array([x_m + ahead * math.cos(psi_rad), y_m + ahead * math.sin(psi_rad)])
 
 
 def box_corners(centre: np.ndarray, heading_rad: float, length_m: float, width_m: float) -> np.ndarray:
@@ -98,16 +127,17 @@ class Perception:
     """Latched perception of the obstacles (module docstring)."""
 
     obstacles: list[Obstacle]
-    reveal: str = "ttc"  # "ttc" | "distance" | "visible" | "always"
+    reveal: str = "ttc"  # one of REVEAL_KINDS
     reveal_ttc_s: float = 2.0
     reveal_distance_m: float = 60.0
     occluders: list[np.ndarray] = field(default_factory=list)
     together: bool = False  # reveal every obstacle once the first one is revealed
+    body: VehicleParams = field(default_factory=VehicleParams)  # the ego body: its front bumper is the sensor
     seen_at_s: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.reveal not in ("ttc", "distance", "visible", "always"):
-            raise ValueError(f"reveal = {self.reveal!r}: must be ttc, distance, visible or always")
+        if self.reveal not in REVEAL_KINDS:
+            raise ValueError(f"reveal = {self.reveal!r}: must be one of {', '.join(REVEAL_KINDS)}")
 
     def _revealed(self, ob: Obstacle, t_s: float, ego_xy: np.ndarray, psi: float, speed: float) -> bool:
         centre = ob.centre(t_s)
@@ -116,7 +146,7 @@ class Perception:
         if self.reveal == "distance":
             return float(np.linalg.norm(centre - ego_xy)) <= self.reveal_distance_m
         heading = np.array([math.cos(psi), math.sin(psi)])
-        front = ego_xy + 0.5 * EGO_LENGTH_M * heading
+        front = front_bumper(float(ego_xy[0]), float(ego_xy[1]), psi, self.body)
         if self.reveal == "visible":
             return any(line_of_sight(front, c, self.occluders) for c in ob.polygon(t_s))
         ttc = time_to_collision(front, heading, speed, ob, t_s)

@@ -30,12 +30,18 @@ def test_every_scenario_runs_headless(name, tmp_path):
     assert "| " + name in results_table([s])
 
 
-def test_mmppi_solves_the_reference_double_lane_change():
-    # measured: success with a clearance of ~1.7 m at K = 2600 (seed 0); generous bound on the clearance
-    res = run_closed_loop(catalog.load("dlc-ttc2.0"), "mmppi", samples=2600, seed=0)
-    s = res.summary
-    assert s["success"] and not s["collision"] and not s["off_road"], s
-    assert s["min_clearance_m"] > 0.3 and s["max_abs_sideslip_deg"] < 10.0
+def test_mmppi_stops_before_the_obstacle_on_low_friction():
+    # the paper's low-friction behaviour; measured: a stop before A with ~1.9 m of clearance in 6 of 6 seeds
+    s = run_closed_loop(catalog.load("dlc-low-mu"), "mmppi", samples=2600, seed=0).summary
+    assert s["success"] and s["stopped_before_first_obstacle"] and not s["collision"], s
+    assert s["min_clearance_m"] > 0.5 and s["mode_share_max"]["brake"] > 0.5
+
+
+def test_mmppi_accelerates_past_the_occluded_cyclists():
+    # the paper's occlusion behaviour; measured: passes at ~79 km/h (from 70 km/h) in 6 of 6 seeds
+    s = run_closed_loop(catalog.load("occlusion"), "mmppi", samples=2600, seed=0).summary
+    assert s["success"] and s["speed_at_first_obstacle_mps"] > s["initial_speed_mps"], s
+    assert s["mode_share_max"]["accel"] > 0.5
 
 
 def test_same_seed_same_run():

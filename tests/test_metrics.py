@@ -16,7 +16,7 @@ VEH = VehicleParams()
 
 def test_clearance_and_collision_on_crafted_poses():
     box = Obstacle("box", 20.0, 0.0, length_m=2.0, width_m=2.0)
-    reach = VEH.ego_offset_front_m + VEH.ego_radius_m  # front circle's reach ahead of the CoG
+    reach = VEH.ego_circle_offsets_m[0] + VEH.ego_radius_m  # front circle's reach ahead of the CoG
     assert clearance_m(20.0 - 1.0 - reach - 0.5, 0.0, 0.0, 0.0, [box], VEH) == pytest.approx(0.5)
     assert clearance_m(20.0 - 1.0 - reach + 0.2, 0.0, 0.0, 0.0, [box], VEH) < 0  # overlap: collision
     long_box = Obstacle("long", 20.0, 0.0, length_m=6.0, width_m=2.0)
@@ -47,10 +47,10 @@ def test_stop_detector_on_a_crafted_trace():
 def test_bad_scenario_file_names_file_field_and_value(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nmu = -0.5\nspeed_mps = 10.0\n')
-    with pytest.raises(ValueError, match=r"bad\.toml.*'mu' = -0\.5"):
+    with pytest.raises(ValueError, match=r"bad\.toml.*mu = -0\.5"):
         catalog.load(str(bad))
     bad.write_text('name = "x"\nmu = 0.5\n')
-    with pytest.raises(ValueError, match="missing field 'speed_mps'"):
+    with pytest.raises(ValueError, match="speed_mps: missing"):
         catalog.load(str(bad))
     bad.write_text('mu = 0.5\nspeed_mps = 10\n[[obstacles]]\nname = "o"\nx_m = 1\ny_m = 0\nlength_m = -1\n')
     with pytest.raises(ValueError, match="length_m"):

@@ -8,12 +8,12 @@ import pytest
 from codegen import RolloutResult
 from mmppi.controller import MPPI, MultiModalMPPI
 from mmppi.evaluator import rollout_evaluator
-from mmppi.modes import MODES, evasive_mode
-from mmppi.settings import ControllerSettings
+from mmppi.modes import MODES
+from mmppi.settings import MPPISettings
 from model import ReferencePath, VehicleParams
 from model.vehicle import NX, Input, State
 
-SETTINGS = ControllerSettings(samples=1024, seed=7)
+SETTINGS = MPPISettings(samples=1024, seed=7)
 
 
 def ego(vx=25.0, **kw):
@@ -30,7 +30,7 @@ def min_gap(x_plan, obstacle, dt=0.05):
     gaps = []
     for k, x in enumerate(x_plan[1:]):
         ox, oy = obstacle[0] + obstacle[2] * (k + 1) * dt, obstacle[1] + obstacle[3] * (k + 1) * dt
-        for off in (veh.ego_offset_front_m, veh.ego_offset_rear_m):
+        for off in veh.ego_circle_offsets_m:
             cx, cy = x[State.X] + off * np.cos(x[State.PSI]), x[State.Y] + off * np.sin(x[State.PSI])
             gaps.append(np.hypot(cx - ox, cy - oy) - veh.ego_radius_m - obstacle[4])
     return min(gaps)
@@ -77,25 +77,6 @@ def test_mmppi_not_worse_than_mppi_when_only_stopping_works():
     assert mm.cost <= base.cost, (mm.cost, base.cost)
     assert min_gap(mm.x_plan, wall) > 0.0
     assert mm.x_plan[-1, State.VX] < 1.0  # it stops
-
-
-def test_opposite_manoeuvres_are_not_averaged_into_the_obstacle():
-    # obstacle dead ahead on a wide road; swerving left and right are mirror images of equal cost
-    path = ReferencePath.straight(left_edge_m=7.0, right_edge_m=-7.0)
-    obstacle = np.array([40.0, 0.0, 0.0, 0.0, 1.0])
-    ctl = MultiModalMPPI(SETTINGS, path=path, v_ref_mps=25.0)
-    x = ego(25.0)
-    p, _ = ctl._params(x, np.array([obstacle]), None, None)
-    left, swerve = evasive_mode(x, obstacle, path, ctl.vehicle, ctl.limits, 50, 0.05)
-    right = left * [-1, 1]  # its mirror image
-    cost, traj, _ = ctl._reroll(x, [left, right], p)
-    assert cost[0] == pytest.approx(cost[1], rel=1e-3)  # symmetric
-    straight_cost, _, _ = ctl._reroll(x, [0.5 * (left + right)], p)
-    assert straight_cost[0] > cost.min()  # averaging them would drive into the obstacle
-    u, x_plan, c, alpha = ctl.combine(x, [left, right], cost, traj, p)
-    assert alpha == pytest.approx([0.5, 0.5], abs=0.05)
-    assert np.abs(x_plan[:, State.Y]).max() > 2.0  # it swerves, to one side
-    assert min_gap(x_plan, obstacle) > 0.0 and c == pytest.approx(cost.min())
 
 
 def test_non_finite_state_falls_back_to_braking():
@@ -157,15 +138,18 @@ def test_bad_state_shape_is_an_error():
 )
 def test_settings_validation_names_field(field, value):
     with pytest.raises(ValueError, match=field):
-        ControllerSettings(**{field: value})
+        MPPISettings(**{field: value})
 
 
 def test_settings_toml(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text("[controller]\nsamples = 512\nmode_split = [0.5, 0.1, 0.1, 0.3]\n")
-    s = ControllerSettings.from_toml(f)
+    f.write_text("[mppi]\nsamples = 512\nmode_split = [0.5, 0.1, 0.1, 0.3]\n")
+    s = MPPISettings.from_toml(f)
     assert s.samples == 512 and s.mode_split == (0.5, 0.1, 0.1, 0.3)
     assert sum(s.mode_counts((True,) * len(MODES))) == 512
-    f.write_text("[controller]\nsample = 5\n")
+    f.write_text("[mppi]\nsample = 5\n")
     with pytest.raises(ValueError, match="sample"):
-        ControllerSettings.from_toml(f)
+        MPPISettings.from_toml(f)
+    f.write_text("[mpi]\nsamples = 512\n")  # a misspelled table is an error, not the defaults
+    with pytest.raises(ValueError, match=r"\[mppi\]"):
+        MPPISettings.from_toml(f)

@@ -7,7 +7,7 @@ import pytest
 
 from mmppi.controller import MPPI, MultiModalMPPI
 from mmppi.sampling import GaussianSampler, SobolSampler
-from mmppi.settings import ControllerSettings
+from mmppi.settings import MPPISettings
 from model.vehicle import NX, State
 
 pytestmark = pytest.mark.cuda
@@ -51,7 +51,7 @@ def test_controller_cuda_agrees_with_c_statistically(cp, cls):
     for backend in ("c", "cuda"):
         c = []
         for seed in range(3):
-            ctl = cls(ControllerSettings(backend=backend, seed=seed), v_ref_mps=25.0)
+            ctl = cls(MPPISettings(backend=backend, seed=seed), v_ref_mps=25.0)
             for _ in range(6):
                 plan = ctl.step(_ego(25.0), [obstacle], shift=False)
             assert isinstance(plan.u_plan, np.ndarray) and isinstance(plan.x_plan, np.ndarray)
@@ -64,14 +64,14 @@ def test_controller_cuda_agrees_with_c_statistically(cp, cls):
 
 
 def test_gpu_mode_weights_match_cpu(cp):
-    from mmppi.weights import GpuModeWeights, effective_sample_size, importance_weights
+    from mmppi.weights import GpuModeWeights, block_stats, effective_sample_size, importance_weights
 
     rng = np.random.default_rng(0)
     counts = [1040, 520, 520, 520]
     costs = rng.uniform(100, 400, sum(counts)).astype(np.float32)
     costs[5], costs[1100] = np.nan, np.inf
     u = rng.normal(size=(100, sum(counts))).astype(np.float32)
-    w, rho, ess, means = GpuModeWeights("float32")(cp.asarray(costs), counts, 10.0, cp.asarray(u))
+    w, rho, log_eta, ess, means = GpuModeWeights("float32")(cp.asarray(costs), counts, 10.0, cp.asarray(u))
     start = 0
     for i, n in enumerate(counts):
         sl = slice(start, start + n)
@@ -79,6 +79,7 @@ def test_gpu_mode_weights_match_cpu(cp):
         w_ref, rho_ref = importance_weights(costs[sl].astype(float), 10.0)
         np.testing.assert_allclose(cp.asnumpy(w[sl]), w_ref, rtol=1e-4, atol=1e-7)
         assert rho[i] == pytest.approx(rho_ref)
+        assert log_eta[i] == pytest.approx(block_stats(costs[sl].astype(float), 10.0)[2], rel=1e-4)
         assert ess[i] == pytest.approx(effective_sample_size(w_ref), rel=1e-4)
         np.testing.assert_allclose(cp.asnumpy(means[i]), u[:, sl] @ w_ref, rtol=1e-4, atol=1e-5)
 
@@ -91,8 +92,8 @@ def test_fast_math_rollout_and_controller(cp):
     fast = rollout_evaluator("cuda", "float32", 50, fast_math=True)
     assert fast is not exact and fast.fast_math
     rng = np.random.default_rng(1)
-    ctl = MultiModalMPPI(ControllerSettings(backend="cuda", cuda_fast_math=True), v_ref_mps=25.0)
-    p, _ = ctl._params(_ego(25.0), np.array([[45.0, 0.0, 0.0, 0.0, 1.0]]), None, None)
+    ctl = MultiModalMPPI(MPPISettings(backend="cuda", cuda_fast_math=True), v_ref_mps=25.0)
+    p, _ = ctl.task.params(_ego(25.0), np.array([[45.0, 0.0, 0.0, 0.0, 1.0]]))
     eps = cp.asarray(rng.normal(0, 1, (50, 2, 2600)) * np.array([0.1, 4.0])[None, :, None], cp.float32)
     args = (_ego(25.0), np.zeros((1, 50, 2)), eps, np.zeros(2600, np.int32), p[None, :], ctl.u_lo, ctl.u_hi)
     a, b = (cp.asnumpy(ev(*args).cost).astype(float) for ev in (exact, fast))

@@ -3,15 +3,14 @@
 import numpy as np
 import pytest
 
+from mmppi.evasive import evasive_mode, plan_swerve
 from mmppi.modes import (
     acceleration_limit_mps2,
     braking_limit_mps2,
-    evasive_mode,
     jerk_to,
     keep_most_critical,
     longitudinal_mode,
     most_critical,
-    plan_swerve,
     tcpa_dcpa,
 )
 from model import Limits, ReferencePath, VehicleParams, build_step
@@ -44,15 +43,18 @@ def test_tcpa_head_on_crossing_receding_static():
     np.testing.assert_allclose(d, [0.0, 0.0, 30.0, 3.0], atol=1e-12)
 
 
-def test_modes_activate_only_for_a_close_possible_collision():
+def test_modes_activate_on_tcpa_alone_and_optionally_on_dcpa():
     x = ego(25.0)
     assert most_critical(x, np.zeros((0, 5)), VEH, LIM, 2.0) is None
     near = most_critical(x, [[45.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # 1.8 s ahead, in lane
     assert near.critical and near.tcpa_s == pytest.approx(1.8)
     far = most_critical(x, [[75.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # 3 s ahead
     assert not far.critical
-    beside = most_critical(x, [[45.0, 8.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # passes 8 m beside
-    assert not beside.critical
+    beside = [[45.0, 8.0, 0.0, 0.0, 1.0]]  # passes 8 m beside: TCPA 1.8 s is enough (the paper's rule)
+    assert most_critical(x, beside, VEH, LIM, 2.0).critical
+    assert not most_critical(x, beside, VEH, LIM, 2.0, dcpa_gate=True).critical
+    behind = most_critical(x, [[-10.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)  # receding: never critical
+    assert not behind.critical
     # the possible collision wins over a nearer harmless one
     both = most_critical(x, [[20.0, 8.0, 0.0, 0.0, 1.0], [45.0, 0.0, 0.0, 0.0, 1.0]], VEH, LIM, 2.0)
     assert both.index == 1 and both.critical
@@ -103,7 +105,12 @@ def test_swerve_side_and_shape():
     s = plan_swerve(ego(25.0, y=3.5), np.array([40.0, 3.5, 0.0, 0.0, 1.0]), path, VEH, LIM)
     assert s.lateral_shift_m < -2.0
     a_total = LIM.friction_safety * VEH.mu * 9.81
-    assert np.hypot(s.lateral_accel_mps2, s.longitudinal_accel_mps2) == pytest.approx(a_total, rel=1e-9)
+    assert s.lateral_accel_mps2 == pytest.approx(0.8 * a_total)
+    # braking: the friction circle's remainder at most, and no more than both axles bear while cornering
+    assert np.hypot(s.lateral_accel_mps2, s.longitudinal_accel_mps2) <= a_total + 1e-9
+    assert s.longitudinal_accel_mps2 == pytest.approx(braking_limit_mps2(VEH, LIM, s.lateral_accel_mps2))
+    # cornering: the unloaded rear axle bears less braking
+    assert braking_limit_mps2(VEH, LIM, s.lateral_accel_mps2) > braking_limit_mps2(VEH, LIM)
 
 
 def test_evasive_mean_within_limits_and_moves_sideways():

@@ -65,20 +65,26 @@ def test_quadratic_terms_monotone():
     for term, field, values in [
         ("contour", "y", [0.0, 0.5, 1.0, 2.0]),
         ("lag", "x", [0.0, 1.0, 3.0]),
-        ("velocity", "vx", [20.0, 21.0, 25.0, 40.0]),
+        ("velocity_fast", "vx", [20.0, 21.0, 25.0, 40.0]),
+        ("velocity_slow", "vx", [20.0, 19.0, 15.0, 1.0]),
     ]:
         vals = [terms(state(**{field: v}))[term] for v in values]
         assert vals[0] == pytest.approx(0.0, abs=1e-12) and np.all(np.diff(vals) > 0), (term, vals)
     # log-cosh is ~quadratic near zero, ~linear far away, and finite for huge errors
-    t_far = terms(state(vx=200.0))["velocity"]
-    assert t_far == pytest.approx(180.0 - np.log(2.0), rel=1e-9)
+    t_far = terms(state(vx=200.0))
+    assert t_far["velocity_fast"] == pytest.approx(180.0 - np.log(2.0), rel=1e-9)
+    assert t_far["velocity_slow"] == 0.0
+    # the two halves add up to the symmetric log cosh of the error
+    for vx in (5.0, 19.5, 20.0, 23.0):
+        both = terms(state(vx=vx))
+        assert both["velocity_slow"] + both["velocity_fast"] == pytest.approx(np.log(np.cosh(vx - 20.0)))
     assert terms(state(), u=(0.5, 0.0))["steer_rate"] == pytest.approx(0.25)
     assert terms(state(), u=(0.0, -10.0))["jerk"] == pytest.approx(100.0)
 
 
 def test_obstacle_term_only_inside_safety_distance_and_monotone():
     veh = VehicleParams()
-    reach = veh.ego_offset_front_m + veh.ego_radius_m + 1.0 + LIM.safe_dist_obstacle_m  # obstacle r = 1
+    reach = veh.ego_circle_offsets_m[0] + veh.ego_radius_m + 1.0 + LIM.safe_dist_obstacle_m  # obstacle r = 1
     far = terms(state(), obstacles=[[reach + 0.05, 0.0, 0.0, 0.0, 1.0]])["obstacle"]
     assert far == 0.0
     gaps = [reach - 0.2, reach - 1.0, reach - 2.0]
@@ -99,16 +105,32 @@ def test_inactive_obstacle_slots_cost_nothing():
     assert terms(state(), obstacles=[])["obstacle"] == 0.0
 
 
-def test_road_edge_term():
+def test_road_edge_term_on_the_body_corners():
     path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
     veh = VehicleParams()
-    # circle edge touches the safe band when |y - edge| = r + D
-    limit = -1.75 + veh.ego_radius_m + LIM.safe_dist_edge_m
+    half_w = 0.5 * veh.body_width_m
+    # straight: the two right corners touch the safe band when y - half width - edge = D
+    limit = -1.75 + half_w + LIM.safe_dist_edge_m
     assert terms(state(y=limit + 0.01), path=path)["road_edge"] == 0.0
     vals = [terms(state(y=limit - d), path=path)["road_edge"] for d in (0.1, 0.5, 1.5)]
     assert np.all(np.diff(vals) > 0)
-    assert vals[0] == pytest.approx(2 * 0.1**2, rel=1e-9)  # both circles at the same lateral offset
-    assert terms(state(y=5.25 - veh.ego_radius_m - 0.1), path=path)["road_edge"] > 0
+    assert vals[0] == pytest.approx(2 * 0.1**2, rel=1e-9)  # both right corners 0.1 m inside the band
+    assert terms(state(y=5.25 - half_w - 0.1), path=path)["road_edge"] > 0
+    # yawed 0.2 rad to the left at y = 3.9: only the front-left corner (3.9 + a sin + b cos) is in the band
+    a, b = veh.body_corners_m[0]
+    corner = 3.9 + a * np.sin(0.2) + b * np.cos(0.2)
+    expected = max(0.0, corner - (5.25 - LIM.safe_dist_edge_m)) ** 2
+    assert expected > 0
+    assert terms(state(y=3.9, psi=0.2), path=path)["road_edge"] == pytest.approx(expected, rel=1e-9)
+
+
+def test_body_model_derived_from_the_body_size():
+    veh = VehicleParams(body_length_m=4.0, body_width_m=2.0, body_centre_ahead_of_cog_m=0.5)
+    front, rear = veh.ego_circle_offsets_m
+    assert (front, rear) == pytest.approx((1.5, -0.5))  # slice centres of [-1.5, 2.5]
+    assert veh.ego_radius_m == pytest.approx(np.hypot(1.0, 1.0))  # half-diagonal of a 2 x 2 slice
+    assert veh.body_corners_m[0] == pytest.approx((2.5, 1.0))
+    assert veh.body_corners_m[3] == pytest.approx((-1.5, -1.0))
 
 
 def test_weights_scale_terms_and_breakdown_sums_to_stage_cost():

@@ -10,7 +10,7 @@ import codegen
 from mmppi.controller import MultiModalMPPI
 from mmppi.evaluator import rollout_evaluator
 from mmppi.nlp import NLPController, NLPSettings
-from mmppi.settings import ControllerSettings
+from mmppi.settings import MPPISettings
 from model import build_step
 from model.vehicle import NU, NX, Input, State
 
@@ -68,7 +68,7 @@ def test_solution_matches_the_batched_evaluator(ctl, smooth_ev, name):
     assert plan.rollouts.shape == (0, T + 1, NX) and plan.rollout_modes.shape == (0,)
     assert [m.name for m in plan.modes] == ["nlp"] and {"total", "solve"} <= set(plan.timings_ms)
     assert np.all(plan.u_plan >= U_LO - 1e-9) and np.all(plan.u_plan <= U_HI + 1e-9)
-    p, _ = ctl._params(x0, obs, None, None)
+    p, _ = ctl.task.params(x0, obs)
     # dynamics: the non-smooth (generated) kernel has the same dynamics
     res = rollout_evaluator("c", "float64", T)(x0, plan.u_plan[None], np.zeros((T, NU, 1)),
                                                 np.zeros(1, np.int32), p[None], U_LO, U_HI, want_traj=True)
@@ -87,8 +87,8 @@ def test_open_loop_optimality_gap_of_mmppi(ctl, smooth_ev, name):
     x0, obs = PROBLEMS[name]
     ctl.reset()
     nlp_cost = ctl.step(x0, obs, shift=False).cost
-    p, _ = ctl._params(x0, obs, None, None)
-    mmppi = MultiModalMPPI(ControllerSettings(samples=2600, seed=0), v_ref_mps=20.0)
+    p, _ = ctl.task.params(x0, obs)
+    mmppi = MultiModalMPPI(MPPISettings(samples=2600, seed=0), v_ref_mps=20.0)
     for _ in range(5):
         plan = mmppi.step(x0, obs, shift=False)
     mmppi_cost, _ = rollout(smooth_ev, x0, plan.u_plan, p)  # MMPPI's plan under the NLP's smooth cost
@@ -102,7 +102,7 @@ def test_open_loop_optimality_gap_of_mmppi(ctl, smooth_ev, name):
 
 def test_failed_solve_falls_back_to_the_previous_plan_shifted():
     x0, obs = obstacle_problem()
-    c = NLPController(v_ref_mps=20.0, nlp=NLPSettings(max_iter=1))
+    c = NLPController(NLPSettings(max_iter=1), v_ref_mps=20.0)
     first = c.step(x0, obs)
     assert first.fallback and first.status == "Maximum_Iterations_Exceeded"
     # no previous plan: maximum braking, steering held

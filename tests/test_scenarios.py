@@ -1,29 +1,37 @@
-"""Built-in scenarios: they load, and each stated feasibility fact holds for the plant (open-loop probes)."""
+"""Built-in scenarios: they load, and each stated premise holds for the plant (open-loop probes)."""
 
 import numpy as np
 import pytest
 
+from model.params import Limits
 from scenarios import catalog
-from scenarios.feasibility import probe
+from scenarios.feasibility import lateral_escapes, probe
+from scenarios.metrics import STOP_HOLD_S
 from scenarios.world import Obstacle, Perception, line_of_sight, point_polygon_distance
 
+D_OBS = Limits().safe_dist_obstacle_m
 # fact key -> (probe action, what the outcome must satisfy)
 FACTS = {
     "stop_before_first": ("brake", lambda o: o.stopped and not o.collision),
+    "safe_stop_before_first": ("brake", lambda o: o.stopped and o.min_clearance_m >= D_OBS),
     "no_stop_before_first": ("brake", lambda o: o.collision),
     "brake_collides": ("brake", lambda o: o.collision),
     "hold_collides": ("hold", lambda o: o.collision),
     "accel_passes": ("accel", lambda o: not o.collision and o.min_clearance_m > 0.1),
-    "swerve_collides": ("swerve", lambda o: o.collision or o.loss_of_control),
+    "swerve_passes": ("swerve", lambda o: o.escaped),
 }
-CASES = [(name, fact) for name in catalog.available() for fact in catalog.load(name).facts]
+CASES = [(name, fact) for name in catalog.available() for fact in catalog.load(name).facts
+         if fact in FACTS]
 
 
-def test_reference_scenarios_exist():
+def test_reference_scenarios_exist_and_every_fact_is_checked():
     names = set(catalog.available())
     assert {"dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu", "curve"} <= names
     curve = catalog.load("curve")
     assert np.any(curve.path.segments[:, 4] != 0)  # something is not a straight road
+    checked = set(FACTS) | {"escapes_collide"}
+    for name in names:
+        assert set(catalog.load(name).facts) <= checked, f"{name} states a fact no test checks"
 
 
 @pytest.mark.parametrize("name, fact", CASES)
@@ -33,6 +41,33 @@ def test_stated_fact_holds_for_the_plant(name, fact):
     outcome = probe(scenario, action)
     assert outcome.reveal_s is not None, "the obstacles were never revealed"
     assert holds(outcome), f"{name}: {scenario.facts[fact]!r} does not hold: {outcome}"
+
+
+def test_occlusion_every_lateral_escape_collides():
+    scenario = catalog.load("occlusion")
+    assert "escapes_collide" in scenario.facts
+    escapes = lateral_escapes(scenario, n_targets=7)
+    lo, hi = min(e.target_m for e in escapes), max(e.target_m for e in escapes)
+    assert lo < -0.9 and hi > 0.9  # the whole width of the lane, at full friction and at the wary split
+    for escape in escapes:
+        outcome = probe(scenario, "escape", escape=escape)
+        assert not outcome.escaped, f"{escape} escapes: {outcome}"
+
+
+@pytest.mark.parametrize("name", ["dlc-ttc2.0", "dlc-low-mu"])
+def test_a_stop_can_be_confirmed_before_the_run_ends(name):
+    scenario = catalog.load(name)
+    outcome = probe(scenario, "brake")
+    assert outcome.stop_s is not None
+    assert scenario.duration_s >= outcome.stop_s + STOP_HOLD_S + 1.0, (scenario.duration_s, outcome.stop_s)
+
+
+def test_low_mu_is_the_high_friction_double_lane_change_at_60_kmh():
+    low, high = catalog.load("dlc-low-mu"), catalog.load("dlc-ttc2.0")
+    assert [(o.x_m, o.y_m, o.length_m, o.width_m) for o in low.obstacles] == \
+        [(o.x_m, o.y_m, o.length_m, o.width_m) for o in high.obstacles]
+    assert low.speed_mps == pytest.approx(60 / 3.6, abs=0.01) and low.reveal_ttc_s == high.reveal_ttc_s
+    assert low.mu < high.mu
 
 
 def test_dlc_reveal_distance_matches_ttc():

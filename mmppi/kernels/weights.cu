@@ -19,10 +19,11 @@ __device__ __forceinline__ float block_reduce(float v, float *red, bool take_min
 }
 
 // grid (M), block NTHREADS. w_j = exp(-(S_j - rho) / lambda) / eta over the finite costs of the mode,
-// 0 for non-finite ones; rho_out[m] = rho (inf when no cost is finite), ess_out[m] = 1 / sum w^2.
+// 0 for non-finite ones; rho_out[m] = rho (inf when no cost is finite), ess_out[m] = 1 / sum w^2,
+// eta_out[m] = eta = sum_j exp(-(S_j - rho) / lambda) (the mode's share of the total weight needs it).
 extern "C" __global__ void mode_weights(const REAL *__restrict__ cost, const int *__restrict__ start,
                                         float inv_lambda, REAL *__restrict__ w, REAL *__restrict__ rho_out,
-                                        REAL *__restrict__ ess_out) {
+                                        REAL *__restrict__ ess_out, REAL *__restrict__ eta_out) {
     __shared__ float red[NTHREADS];
     const float inf = __int_as_float(0x7f800000);
     const int m = blockIdx.x, s = start[m], e = start[m + 1];
@@ -49,6 +50,7 @@ extern "C" __global__ void mode_weights(const REAL *__restrict__ cost, const int
     const float sumsq = block_reduce(sq, red, false);
     if (threadIdx.x == 0) {
         rho_out[m] = (REAL)rho;
+        eta_out[m] = (REAL)total;
         ess_out[m] = (REAL)(sumsq > 0.0f ? 1.0f / sumsq : __int_as_float(0x7fc00000));
     }
 }
