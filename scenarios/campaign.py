@@ -42,24 +42,37 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _one_run(job: tuple[str, str, int, str, int]) -> dict[str, Any]:
+def _one_run(job: tuple[str, str, int, str, int, dict[str, Any], Any]) -> dict[str, Any]:
     """One closed loop in a worker (module-level so that it pickles)."""
+    from mmppi.settings import MPPISettings
     from scenarios.closed_loop import run_closed_loop
 
-    name, controller, seed, backend, samples = job
-    return run_closed_loop(catalog.load(name), controller, backend, seed, samples).summary
+    name, controller, seed, backend, samples, overrides, faults = job
+    settings = (MPPISettings.from_dict({"backend": backend, "seed": seed, "samples": samples, **overrides})
+                if overrides and controller != "nlp" else None)
+    scenario = catalog.load(name)
+    summary = run_closed_loop(scenario, controller, backend, seed, samples, settings=settings,
+                              faults=faults).summary
+    summary["settings_overrides"] = dict(overrides)
+    return summary
 
 
 def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
-                 samples: int = 2600, jobs: int = 1, first_seed: int = 0) -> list[dict[str, Any]]:
+                 samples: int = 2600, jobs: int = 1, first_seed: int = 0,
+                 overrides: dict[str, Any] | None = None, faults: Any = None) -> list[dict[str, Any]]:
+    """Run the campaign (module docstring); `overrides` are `MPPISettings` fields for the sampling ones."""
+    from mmppi.settings import MPPISettings
+
+    overrides = dict(overrides or {})
+    MPPISettings.from_dict(overrides, where="--setting")  # every value checked before anything runs
     for name in scenarios:
-        catalog.load(name)  # every name checked before anything runs
+        catalog.load(name)
     out_dir.mkdir(parents=True, exist_ok=True)
     table_path = out_dir / "results.md"
     if table_path.exists():
         table_path.unlink()
-    runs = [(s, c, k, backend, samples) for s in scenarios for c in controllers
+    runs = [(s, c, k, backend, samples, overrides, faults) for s in scenarios for c in controllers
             for k in range(first_seed, first_seed + seeds)]
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()

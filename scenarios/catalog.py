@@ -28,6 +28,7 @@ import numpy as np
 from mmppi.settings import ControllerSettings
 from model.params import VehicleParams
 from model.path import ReferencePath
+from scenarios.faults import Faults
 from scenarios.world import REVEAL_KINDS, Obstacle, Perception
 
 DATA_DIR = Path(__file__).with_name("data")
@@ -51,6 +52,7 @@ class Scenario:
     facts: dict[str, str] = field(default_factory=dict)
     ego_y_m: float = 0.0
     reveal_together: bool = False
+    faults: Faults = field(default_factory=Faults)
 
     def perception(self, body: VehicleParams | None = None) -> Perception:
         """A fresh perception of the scenario's obstacles, sensing from the front bumper of `body`."""
@@ -218,6 +220,13 @@ def map_of(item: Check) -> Check:
     return check
 
 
+def faults_table(value: Any, where: str) -> Faults:
+    """The `[faults]` table as `scenarios.faults.Faults` (its own rules, errors under this key path)."""
+    if not isinstance(value, dict):
+        raise _bad(where, value, "a table")
+    return Faults.from_dict(value, where=where)
+
+
 # --- cross-field rules ------------------------------------------------------------------------------
 def _road_rules(road: dict, where: str) -> None:
     left, right = road["left_edge_m"], road["right_edge_m"]
@@ -292,6 +301,7 @@ SCENARIO = {
                               cross=_unique_names), []),
     "occluders": Key(array_of(table(OCCLUDER), rule="an array of tables ([[occluders]])"), []),
     "facts": Key(map_of(text), {}),
+    "faults": Key(faults_table, {}),
 }
 
 
@@ -313,4 +323,5 @@ def _from_dict(d: dict, path: Path) -> Scenario:
         reveal_distance_m=reveal["distance_m"], reveal_together=reveal["together"],
         occluders=tuple(np.asarray(o["polygon"], float) for o in t["occluders"]),
         facts=t["facts"], ego_y_m=t["ego_y_m"],
+        faults=t["faults"] if isinstance(t["faults"], Faults) else Faults(),
     )

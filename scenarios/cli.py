@@ -45,12 +45,26 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _output_dir(path: str) -> Path:
+    """The output directory, created now so that a bad --out fails before the run, not after it."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    probe = out / ".mmppi-write-test"
+    probe.write_text("")  # raises PermissionError (an environment problem) for a read-only place
+    probe.unlink()
+    return out
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    from scenarios import catalog
     from scenarios.runner import run_one
 
-    out = Path(args.out or f"results/{args.scenario}/{args.controller}")
+    catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
+    out = _output_dir(args.out or f"results/{args.scenario}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
-                  args.speed, args.plant, args.latency, out)
+                  args.speed, args.plant, args.latency, out, faults=_faults(args.fault))
     return 0 if res.summary["success"] or not args.strict else 1
 
 
@@ -65,13 +79,35 @@ def _controllers(text: str) -> list[str]:
     return names
 
 
+def _faults(items: list[str] | None):
+    from scenarios.faults import Faults
+
+    return Faults.parse(items)
+
+
+def _settings_overrides(pairs: list[str] | None) -> dict[str, object]:
+    """`--setting KEY=VALUE` pairs as a dict; VALUE parsed as TOML (numbers, true/false, "text", [lists])."""
+    import tomllib
+
+    out: dict[str, object] = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--setting {pair!r}: expected KEY=VALUE, e.g. temperature=30")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value.strip()  # a bare word: a string setting such as combination=paper
+    return out
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.runner import compare
 
-    out = Path(args.out or f"results/{args.scenario}")
+    out = _output_dir(args.out or f"results/{args.scenario}")
     compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
-            latency=args.latency)
+            latency=args.latency, faults=_faults(args.fault))
     return 0
 
 
@@ -94,8 +130,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else DEMO_SCENARIOS
     if args.seeds < 1 or args.jobs < 1:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
-    run_campaign(Path(args.out), scenarios, tuple(_controllers(args.controllers)), args.seeds, args.backend,
-                 args.samples, args.jobs, args.first_seed)
+    run_campaign(_output_dir(args.out), scenarios, tuple(_controllers(args.controllers)), args.seeds,
+                 args.backend, args.samples, args.jobs, args.first_seed, _settings_overrides(args.setting),
+                 _faults(args.fault))
     return 0
 
 
@@ -121,12 +158,22 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"))
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     p.add_argument("--out", help="output directory")
+    _add_fault_option(p)
+
+
+def _add_fault_option(p: argparse.ArgumentParser) -> None:
+    from scenarios.faults import PRESETS
+
+    p.add_argument("--fault", action="append", metavar="NAME|KEY=VALUE",
+                   help=f"inject a fault (repeatable): a preset ({', '.join(PRESETS)}) or a field of "
+                        "scenarios.faults.Faults, e.g. actuator_delay_s=0.1")
 
 
 def build_parser() -> argparse.ArgumentParser:
     from scenarios.closed_loop import CONTROLLERS as CONTROLLER_NAMES
 
     parser = argparse.ArgumentParser(prog="mmppi", description=__doc__)
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("info", help="summary of the prediction model and its parameter layout")
@@ -165,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=5, help="seeds per scenario and controller")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed (default: %(default)s)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default: %(default)s)")
+    p.add_argument("--setting", action="append", metavar="KEY=VALUE",
+                   help="override an MPPISettings field of the sampling controllers (repeatable), "
+                        "e.g. temperature=30")
+    _add_fault_option(p)
     p.add_argument("--scenarios", help="comma-separated (default: the four reference scenarios)")
     p.add_argument("--controllers", default="mmppi,mppi")
     p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
@@ -185,13 +236,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit codes: bad input, a problem of the environment (compiler, files, memory, a missing package), and a
+#: failed run (with --strict) or an internal error.
+EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_FAILED = 2, 3, 1
+
+
+def _classify(err: BaseException) -> tuple[int, str]:
+    """(exit code, one-line message) of an error that reached the command line."""
+    from codegen.build import CompileError, CompilerNotFoundError
+
+    text = " ".join(str(err).split()) or type(err).__name__
+    if isinstance(err, CompilerNotFoundError):
+        return EXIT_ENVIRONMENT, f"{text} (hint: --backend casadi needs no compiler)"
+    if isinstance(err, CompileError):
+        return EXIT_ENVIRONMENT, f"compiling a generated kernel failed: {text}"
+    if isinstance(err, MemoryError):
+        return EXIT_ENVIRONMENT, "out of memory (use fewer --samples)"
+    if isinstance(err, ImportError):
+        return EXIT_ENVIRONMENT, f"a package is missing: {text} (see README.md for the optional extras)"
+    if isinstance(err, OSError):
+        return EXIT_ENVIRONMENT, f"{type(err).__name__}: {text}"
+    if isinstance(err, ValueError | TypeError | KeyError):
+        return EXIT_BAD_INPUT, text
+    return EXIT_FAILED, f"internal error {type(err).__name__}: {text} (run with --debug for the traceback)"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except ValueError as err:
-        print(f"mmppi: error: {err}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print("mmppi: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # noqa: BLE001 - every error is one line and an exit code; --debug shows more
+        if args.debug:
+            raise
+        code, message = _classify(err)
+        print(f"mmppi: error: {message}", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":

@@ -18,9 +18,10 @@ a collision, loss of control, or the time-out. Deterministic per seed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,11 +32,13 @@ from mmppi.settings import ControllerSettings
 from model.params import Limits
 from model.vehicle import NX, Input, State
 from scenarios.catalog import Scenario
+from scenarios.faults import NOISE_STD, Faults
 from scenarios.metrics import StopDetector, clearance_m
 from scenarios.metrics import off_road as is_off_road
 from scenarios.prediction_params import prediction_vehicle
 
 PLANT_DT_S = 1e-3
+NOISE_SCALE = np.array([NOISE_STD[k] for k in ("x_m", "y_m", "psi_rad", "vx_mps", "vy_mps")])
 #: The default control period (a run uses its controller's `settings.dt_s`).
 CONTROL_DT_S = ControllerSettings().dt_s
 CHECK_EVERY = 5  # plant steps between collision / off-road checks
@@ -88,27 +91,44 @@ def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int
     return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
 
 
-def make_plant(kind: str, scenario: Scenario) -> Any:
+def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> Any:
+    """The plant on the scenario's road; `steer_rate_scale` scales its steering actuator's rate limit."""
+    from scenarios.plant_params import PlantParams
+
+    params = PlantParams()
+    if steer_rate_scale != 1.0:
+        steering = dataclasses.replace(params.steering,
+                                       rate_limit_per_s=params.steering.rate_limit_per_s * steer_rate_scale)
+        params = dataclasses.replace(params, steering=steering)
     if kind == "double-track":
         from scenarios.plant import DoubleTrackPlant
 
-        return DoubleTrackPlant(mu=scenario.mu)
+        return DoubleTrackPlant(params, mu=scenario.mu)
     if kind == "commonroad-std":
         from scenarios.commonroad_plant import CommonRoadPlant
 
-        return CommonRoadPlant(mu=scenario.mu)
+        return CommonRoadPlant(params, mu=scenario.mu)
     raise ValueError(f"unknown plant {kind!r}; choose double-track or commonroad-std")
 
 
 def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
                     samples: int = 2600, plant: str = "double-track", latency: bool = False,
-                    noise_std: float = 0.0, progress: Any = None, settings: Any = None) -> RunResult:
-    """Run one scenario closed loop; `progress(text)` is called about once per simulated second."""
+                    progress: Any = None, settings: Any = None, faults: Faults | None = None) -> RunResult:
+    """Run one scenario closed loop; `progress(text)` is called about once per simulated second.
+
+    `faults` (`scenarios.faults`) are added to the scenario's own `[faults]`.
+    """
     rng = np.random.default_rng(seed)
-    ctl = make_controller(controller, scenario, backend, seed, samples, settings)
-    sim = make_plant(plant, scenario)
-    body, lim = prediction_vehicle(scenario.mu), Limits()  # the ego body and the command limits
-    perception = scenario.perception(body)
+    faults = scenario.faults.merged(**(faults.active if faults else {}))
+    world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
+    believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
+    ctl = make_controller(controller, believed, backend, seed, samples, settings)
+    sim = make_plant(plant, world, faults.steer_rate_scale)
+    body, lim = prediction_vehicle(world.mu), Limits()  # the ego body and the command limits
+    perception = world.perception(body)
+    delayed: deque[tuple[float, float]] = deque([(0.0, 0.0)] * round(faults.actuator_delay_s / PLANT_DT_S))
+    overrun_done = not faults.overrun_at_reveal
+    last_plan = None
     path = scenario.path
     x0, y0, psi0 = (float(v) for v in path.point(0.0))
     sim.reset(x_m=x0 - math.sin(psi0) * scenario.ego_y_m, y_m=y0 + math.cos(psi0) * scenario.ego_y_m,
@@ -135,17 +155,23 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
         x_est = np.zeros(NX)
         x_est[[State.X, State.Y, State.PSI, State.VX, State.VY, State.R]] = (
             st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps)
-        if noise_std > 0:
-            x_est[: State.THETA] += rng.normal(0.0, noise_std, State.THETA) * [0.05, 0.05, 0.002, 0.05,
-                                                                                0.02, 0.002]
+        if faults.state_noise:
+            x_est[[State.X, State.Y, State.PSI, State.VX, State.VY]] += rng.normal(0.0, NOISE_SCALE)
         x_est[State.THETA], x_est[State.DELTA], x_est[State.AX] = theta, cmd_steer, cmd_ax
         speed = math.hypot(st.vx_mps, st.vy_mps)
         if "speed_at_first_obstacle_mps" not in events and theta >= first_obstacle_s:
             events["speed_at_first_obstacle_mps"] = speed
-        perceived = perception.perceive(t, np.array([st.x_m, st.y_m]), st.psi_rad, speed)
+        perceived = _faulty(perception, perception.perceive(t, np.array([st.x_m, st.y_m]), st.psi_rad, speed),
+                            t, faults, control_dt_s)
         if len(perceived) and reveal_step is None:
             reveal_step, events["reveal_s"] = k, t
         plan = ctl.step(x_est, perceived)
+        if not overrun_done and reveal_step is not None and last_plan is not None:
+            # the step overran its period: the previous plan's next input is applied instead
+            overrun_done, events["overrun_s"] = True, t
+            plan = dataclasses.replace(plan, u_applied=last_plan.u_plan[1].copy(),
+                                       u_plan=last_plan.u_plan[1:])
+        last_plan = plan
         solve = plan.timings_ms.get("total", float("nan"))
         solve_ms.append(solve)
         selected.append(plan.selected)
@@ -167,7 +193,11 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
             cmd_ax = float(np.clip(cmd_ax + u[Input.JERK] * PLANT_DT_S, lim.min_accel_mps2,
                                    lim.max_accel_mps2))
             try:
-                sim.step(cmd_steer, cmd_ax)
+                if delayed:
+                    delayed.append((cmd_steer, cmd_ax))
+                    sim.step(*delayed.popleft())
+                else:
+                    sim.step(cmd_steer, cmd_ax)
                 if not math.isfinite(sim.state.x_m + sim.state.vx_mps + sim.state.psi_rad):
                     raise FloatingPointError("non-finite plant state")
             except Exception as err:  # noqa: BLE001 - a plant failure ends the run, which still reports
@@ -175,7 +205,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
                 break
             if j % CHECK_EVERY == CHECK_EVERY - 1:
                 st = sim.state
-                gap = clearance_m(st.x_m, st.y_m, st.psi_rad, st.t_s, scenario.obstacles, body)
+                gap = clearance_m(st.x_m, st.y_m, st.psi_rad, st.t_s, world.obstacles, body)
                 if math.isnan(gap) and not invalid:  # a metric that cannot be computed is never a success
                     invalid = f"clearance not computable (NaN) at t = {st.t_s:.3f} s"
                 min_clear = min(min_clear, gap)
@@ -208,10 +238,26 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     trace = {name: np.array([r[i] for r in rows]) for i, name in enumerate(TRACE_FIELDS)}
     outcome = {"collision": collision, "off_road": off_road, "end": end_reason, "min_clear": min_clear,
                "invalid": invalid, "reveal_step": reveal_step}
-    summary = _summary(scenario, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
+    summary = _summary(world, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
                        outcome, events, plant, latency, time.perf_counter() - wall0)
+    summary["faults"] = faults.active
     return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
                      events)
+
+
+def _faulty(perception: Any, rows: np.ndarray, t_s: float, faults: Faults, control_dt_s: float) -> np.ndarray:
+    """The perceived rows minus those a perception fault hides at time t (late reveal, dropout)."""
+    if not (faults.reveal_delay_s or faults.dropout_s) or not len(rows):
+        return rows
+    seen = [ob.name for ob in perception.obstacles if ob.name in perception.seen_at_s]  # the rows' order
+    keep = []
+    for row, name in zip(rows, seen, strict=True):
+        age = t_s - perception.seen_at_s[name]
+        late = age < faults.reveal_delay_s - 1e-9
+        dropped = faults.dropout_s > 0 and control_dt_s - 1e-9 <= age < control_dt_s + faults.dropout_s - 1e-9
+        if not (late or dropped):
+            keep.append(row)
+    return np.array(keep, dtype=float).reshape(-1, 5)
 
 
 def _summary(scenario: Scenario, controller: str, backend: str, seed: int, samples: int, ctl: Any, sim: Any,

@@ -82,13 +82,14 @@ def write_run(result: RunResult, scenario: catalog.Scenario, out_dir: Path, figu
 def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", seed: int = 0,
             samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
             speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
-            out_dir: Path | None = None, verbose: bool = True, settings: Any = None) -> RunResult:
+            out_dir: Path | None = None, verbose: bool = True, settings: Any = None,
+            faults: Any = None) -> RunResult:
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = print if verbose else None
     if verbose:
         print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
-                             settings=settings)
+                             settings=settings, faults=faults)
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:

@@ -82,7 +82,7 @@ def test_plant_failure_is_recorded_and_the_run_reports(monkeypatch):
     import scenarios.closed_loop as cl
 
     real = cl.make_plant
-    monkeypatch.setattr(cl, "make_plant", lambda kind, scn: _FailingPlant(real(kind, scn)))
+    monkeypatch.setattr(cl, "make_plant", lambda kind, scn, *a: _FailingPlant(real(kind, scn, *a)))
     res = run_closed_loop(catalog.load("curve"), "mppi", samples=64)
     s = res.summary
     assert s["end"] == "plant_failure" and not s["success"]

@@ -1,0 +1,231 @@
+"""Issue 10's defects, one test each (plant, build cache and scenario files have their own test files):
+no wrong success, bad input rejected where it enters, the controller never raises inside the loop, the CLI
+answers with one line and an exit code."""
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mmppi.controller import MPPI, MultiModalMPPI
+from mmppi.modes import MODES
+from mmppi.settings import MPPISettings
+from model.vehicle import NX, State
+from scenarios import catalog
+from scenarios import closed_loop as cl
+from scenarios.campaign import run_campaign
+from scenarios.cli import main
+from scenarios.runner import json_safe, write_json_atomic, write_run
+
+
+def ego(vx=20.0):
+    x = np.zeros(NX)
+    x[State.VX] = vx
+    return x
+
+
+def test_a_clearance_that_cannot_be_computed_makes_the_run_invalid_never_a_success(monkeypatch):
+    # defect 1: a NaN clearance kept min(inf, nan) = inf and the run reported SUCCESS
+    monkeypatch.setattr(cl, "clearance_m", lambda *a, **k: math.nan)
+    scenario = catalog.load("dlc-ttc2.0").with_overrides(speed_mps=10.0)
+    s = cl.run_closed_loop(scenario, "mppi", samples=64).summary
+    assert s["valid"] is False and s["success"] is False and "NaN" in s["invalid_reason"]
+
+
+def test_no_obstacles_runs_and_writes_figures_then_the_summary(tmp_path):
+    # defect 2: without obstacles the figures crashed after summary.json said success
+    scenario = catalog.load("curve")
+    empty = type(scenario)(**{**scenario.__dict__, "obstacles": ()})
+    res = cl.run_closed_loop(empty.with_overrides(speed_mps=12.0), "mppi", samples=64)
+    write_run(res, empty, tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["min_clearance_m"] is None and (tmp_path / "run" / "snapshots.png").exists()
+
+
+def test_a_crash_while_writing_figures_leaves_no_summary(tmp_path, monkeypatch):
+    import scenarios.runner as runner
+
+    scenario = catalog.load("curve").with_overrides(speed_mps=12.0)
+    res = cl.run_closed_loop(scenario, "mppi", samples=64)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "summary.json").write_text('{"success": true}')  # an older run's
+    monkeypatch.setattr(runner, "plot_snapshots", lambda *a, **k: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        write_run(res, scenario, tmp_path / "run")
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_summary_is_strict_json_with_non_finite_values_as_null(tmp_path):
+    # defect 9: summary.json could contain NaN, which is not JSON
+    path = write_json_atomic(tmp_path / "s.json", {"a": math.nan, "b": {"c": math.inf, "d": 1.0},
+                                                   "e": [np.float32(2.0), -math.inf]})
+    data = json.loads(path.read_text())  # strict: the stdlib parser accepts NaN, so check the text too
+    assert "NaN" not in path.read_text() and "Infinity" not in path.read_text()
+    assert data["a"] is None and data["b"] == {"c": None, "d": 1.0} and data["e"] == [2.0, None]
+    assert sorted(data["non_finite"]) == ["a", "b.c", "e[1]"]
+    assert json_safe({"x": 1}) == {"x": 1}
+
+
+def test_an_interrupted_campaign_leaves_no_stale_table(tmp_path, monkeypatch):
+    # defect 9: new summaries sat under a stale results.md
+    (tmp_path / "results.md").write_text("| stale |")
+    import scenarios.campaign as campaign
+
+    def boom(job):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(campaign, "_one_run", boom)
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)
+    assert not (tmp_path / "results.md").exists()
+
+
+def test_a_campaign_writes_summaries_and_the_table(tmp_path):
+    rows = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)
+    assert len(rows) == 1 and (tmp_path / "curve" / "mppi" / "seed0" / "summary.json").exists()
+    assert "| curve | mppi | " in (tmp_path / "results.md").read_text()
+
+
+@pytest.mark.parametrize("row", [[30.0, np.nan, 0.0, 0.0, 1.0], [np.inf, 0.0, 0.0, 0.0, 1.0],
+                                 [30.0, 0.0, 0.0, 0.0, -1.0]])
+def test_a_bad_obstacle_row_is_dropped_with_one_warning(row):
+    # defect 4: a non-finite obstacle row raised ValueError inside step()
+    ctl = MultiModalMPPI(MPPISettings(samples=256), v_ref_mps=20.0)
+    good = [45.0, 0.0, 0.0, 0.0, 1.0]
+    with pytest.warns(UserWarning, match="dropping 1 perceived obstacle"):
+        plan = ctl.step(ego(), [row, good])
+    assert not plan.fallback and np.all(np.isfinite(plan.u_plan))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ctl.step(ego(), [row, good])  # once only
+
+
+def test_an_error_inside_a_step_gives_the_flagged_fallback():
+    class Broken:
+        def alloc(self, *a, **k):
+            return None
+
+        def __call__(self, *a, **k):
+            raise RuntimeError("device lost")
+
+    ctl = MPPI(MPPISettings(samples=64), evaluator=Broken())
+    with pytest.warns(UserWarning, match="device lost"):
+        plan = ctl.step(ego(), [])
+    assert plan.fallback and "RuntimeError: device lost" in plan.status and plan.u_applied[1] < 0
+
+
+def test_work_that_would_exhaust_memory_is_refused_with_its_size():
+    # defect 7: --samples 10000000 allocated > 12.5 GiB, then failed after 49 s
+    with pytest.raises(ValueError, match=r"GiB"):
+        MPPISettings(samples=10_000_000)
+    with pytest.raises(ValueError, match="horizon"):
+        MPPISettings(horizon=100_000)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(split=st.lists(st.sampled_from([0.0, 0.1, 0.5, 1.0]), min_size=3, max_size=3),
+       combination=st.sampled_from(["paper", "nominal-reroll"]), rule=st.sampled_from(["fixed", "spread"]),
+       dcpa_gate=st.booleans(), vx=st.floats(-5.0, 45.0), y=st.floats(-3.0, 6.0), psi=st.floats(-3.2, 3.2),
+       delta=st.floats(-0.6, 0.6), ax=st.floats(-12.0, 5.0),
+       obstacles=st.lists(st.tuples(st.floats(-50, 120), st.floats(-10, 10), st.floats(-20, 20),
+                                    st.floats(-20, 20), st.floats(0.0, 3.0)), max_size=4))
+def test_every_valid_setting_runs_with_any_state_and_obstacles(split, combination, rule, dcpa_gate, vx, y,
+                                                               psi, delta, ax, obstacles):
+    s = MPPISettings(samples=64, mode_split=(1.0, *split), combination=combination, temperature_rule=rule,
+                     dcpa_gate=dcpa_gate)
+    x = ego(vx)
+    x[State.Y], x[State.PSI], x[State.DELTA], x[State.AX] = y, psi, delta, ax
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plan = MultiModalMPPI(s, v_ref_mps=20.0).step(x, obstacles)
+    assert plan.u_plan.shape == (50, 2) and np.all(np.isfinite(plan.u_applied))
+    assert not plan.fallback or plan.status
+    assert sum(m.weight for m in plan.modes) == pytest.approx(1.0) or plan.fallback
+    assert {m.name for m in plan.modes} <= set(MODES) or plan.fallback
+
+
+def test_cli_errors_are_one_line_with_an_exit_code(tmp_path, capsys):
+    # defect 6: only ValueError was caught; --out onto an existing file failed after the whole run
+    target = tmp_path / "a-file"
+    target.write_text("")
+    assert main(["run", "curve", "--samples", "64", "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert "exists and is not a directory" in err and "Traceback" not in err and err.count("\n") == 1
+    assert main(["run", "curve", "--speed", "inf"]) == 2
+    assert "speed" in capsys.readouterr().err
+    assert main(["campaign", "--seeds", "1", "--scenarios", "curve", "--setting", "tempreature=3",
+                 "--out", str(tmp_path / "c")]) == 2
+    assert "tempreature" in capsys.readouterr().err
+
+
+def test_cli_environment_problems_exit_3_with_a_hint(tmp_path, capsys, monkeypatch):
+    import codegen.build as build
+
+    def no_compiler():
+        raise build.CompilerNotFoundError("C compiler 'gcc' not found")
+
+    from mmppi import evaluator
+
+    evaluator.rollout_evaluator.cache_clear()
+    monkeypatch.setattr(build, "find_cc", no_compiler)
+    monkeypatch.setenv("MMPPI_CACHE_DIR", str(tmp_path / "cache"))
+    assert main(["run", "curve", "--samples", "64", "--out", str(tmp_path / "r")]) == 3
+    err = capsys.readouterr().err
+    assert "--backend casadi" in err and "Traceback" not in err
+    evaluator.rollout_evaluator.cache_clear()
+    with pytest.raises(build.CompilerNotFoundError):
+        main(["--debug", "run", "curve", "--samples", "64", "--out", str(tmp_path / "r")])
+    evaluator.rollout_evaluator.cache_clear()
+
+
+def test_faults_parse_presets_and_pairs_and_reject_bad_ones(tmp_path):
+    from scenarios.faults import PRESETS, Faults
+
+    f = Faults.parse(["late-reveal", "actuator_delay_s=0.1", "state_noise=true"])
+    assert f.active == {"reveal_delay_s": 0.15, "actuator_delay_s": 0.1, "state_noise": True}
+    assert Faults.parse(["mu-overestimate"]).active == {"road_mu": 0.5, "mu_estimate": 1.0}
+    assert set(PRESETS) >= {"dropout", "overrun", "slow-steering", "mu-underestimate"}
+    for bad, match in ((["nope"], "preset"), (["dropout_s=-1"], "dropout_s"), (["speed=3"], "unknown fault"),
+                       (["steer_rate_scale=abc"], "not a number")):
+        with pytest.raises(ValueError, match=match):
+            Faults.parse(bad)
+    text = (catalog.DATA_DIR / "curve.toml").read_text()
+    (tmp_path / "f.toml").write_text(text + "\n[faults]\ndropout_s = 0.2\n")
+    assert catalog.load(str(tmp_path / "f.toml")).faults.dropout_s == 0.2
+    (tmp_path / "g.toml").write_text(text + "\n[faults]\ndropuot_s = 0.2\n")
+    with pytest.raises(ValueError, match="dropuot_s"):
+        catalog.load(str(tmp_path / "g.toml"))
+
+
+def _faulty_run(**faults):
+    import dataclasses
+
+    from scenarios.faults import Faults
+
+    scenario = dataclasses.replace(catalog.load("dlc-ttc2.0").with_overrides(speed_mps=15.0), duration_s=6.5)
+    return cl.run_closed_loop(scenario, "mppi", samples=512, seed=1, faults=Faults(**faults))
+
+
+def test_perception_faults_hide_the_obstacles_as_stated():
+    nominal, late = _faulty_run(), _faulty_run(reveal_delay_s=0.15)
+    assert late.summary["faults"] == {"reveal_delay_s": 0.15}
+    assert late.events["reveal_s"] - nominal.events["reveal_s"] == pytest.approx(0.15, abs=0.051)
+    drop = _faulty_run(dropout_s=0.2)
+    seen = drop.trace["n_perceived"][drop.reveal_step:drop.reveal_step + 7]
+    assert seen[0] == 2 and np.all(seen[1:5] == 0) and seen[5] == 2  # seen, unseen for 0.2 s, seen again
+
+
+def test_actuator_overrun_noise_and_friction_faults_are_applied_and_recorded():
+    delayed = _faulty_run(actuator_delay_s=0.1, steer_rate_scale=0.5)
+    assert delayed.summary["faults"] == {"actuator_delay_s": 0.1, "steer_rate_scale": 0.5}
+    over = _faulty_run(overrun_at_reveal=True)
+    assert over.events["overrun_s"] == pytest.approx(over.events["reveal_s"])
+    a, b = _faulty_run(state_noise=True), _faulty_run(state_noise=True)
+    np.testing.assert_array_equal(a.trace["x_m"], b.trace["x_m"])  # seeded
+    assert not np.array_equal(a.trace["x_m"], _faulty_run().trace["x_m"])
+    wrong_mu = _faulty_run(road_mu=0.5, mu_estimate=1.0)
+    assert wrong_mu.summary["mu"] == 0.5

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Everything that needs a GPU, in one device call: kernel correctness against the C float64 reference, the
+# CUDA tests, timings of our backends, and a closed-loop campaign on the cuda backend. Run on the device
+# machine from the repo root with build/casadi_slim (../shared/tools/casadi-slim build/casadi_slim) and
+# build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
+#   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
+set -u
+export PYTHONPATH="$PWD:$PWD/build/casadi_slim" PYTHONUNBUFFERED=1 MMPPI_CACHE_DIR=/tmp/mmppi_cache MPLBACKEND=Agg
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
+python3 -c "import cupy, numpy, scipy; print('cupy', cupy.__version__, 'numpy', numpy.__version__)"
+echo "== gpu_check"; python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 200 --large 65536 \
+  > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"; echo "rc=$?"
+grep -E 'worst_cost_rel|traj_err|median_ms|"ok"' "$OUT/gpu_check.json" | head -20; tail -3 "$OUT/gpu_check.err"
+echo "== cuda tests"; python3 -m pytest -q -p no:cacheprovider tests/test_codegen_cuda.py tests/test_mmppi_cuda.py \
+  2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
+echo "== bench"; python3 -m scenarios.cli bench --backend cuda --backend c --controller all --repeats 50 --json \
+  > "$OUT/bench.json" 2> "$OUT/bench.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench.json"
+echo "== campaign"; python3 -m scenarios.cli campaign --seeds "${SEEDS:-5}" --jobs "${JOBS:-8}" --backend cuda \
+  --controllers mmppi,mppi --out "$OUT/camp" > "$OUT/camp.log" 2>&1
+echo "rc=$?"; tail -12 "$OUT/camp.log"; cp "$OUT/camp/results.md" "$OUT/results_cuda.md" 2>/dev/null
