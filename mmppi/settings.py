@@ -136,10 +136,12 @@ class MPPISettings(ControllerSettings):
     # lambda of the importance weights [cost units] ("fixed"), or its lower bound ("spread")
     temperature: float = 10.0
     # "fixed": lambda = temperature; "spread": lambda = max(temperature, spread_scale (S_(n) - rho)), S_(n)
-    # the n-th lowest cost, n = elite_fraction K: the cost spread of the best samples (docs/controllers.md)
-    temperature_rule: str = "fixed"
+    # the n-th lowest cost, n = elite_fraction K: the cost spread of the best samples. "spread" keeps the
+    # effective sample size after a reveal at ~15 for both controllers, where a fixed lambda = 10 leaves 1-4
+    # (a best-of-K search); the measurement is in docs/controllers.md
+    temperature_rule: str = "spread"
     elite_fraction: float = 0.01
-    spread_scale: float = 1.0
+    spread_scale: float = 0.3
     sigma_steer_rate_radps: float = 0.1  # std of the steer-rate perturbation
     sigma_jerk_mps3: float = 4.0  # std of the jerk perturbation
     # share of the samples per mode (prior, brake, accel, evasive) while the modes are active; a mode with
