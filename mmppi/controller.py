@@ -426,19 +426,23 @@ class MultiModalMPPI(_SamplingController):
         return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
                             t0, encounter, lam, ess, guard)
 
+    def _reroll_scored(self, x, seqs: np.ndarray, p: np.ndarray, plot_u: Any):
+        """Each sequence re-rolled under the nominal and under the safety weights: (nominal costs (n,), safety
+        costs (n,), trajectories (n, T+1, nx), plot trajectories)."""
+        n = len(seqs)
+        rows = np.concatenate([np.repeat(p[None, :], n, 0),
+                               np.repeat(self._p_row(p, self.p_safety_weights)[None, :], n, 0)])
+        cost, traj, plot = self._reroll(x, np.concatenate([seqs, seqs]), rows, plot_u)
+        return cost[:n], cost[n:], traj[:n], plot
+
     def _combine_paper(self, x, p, ok: list[ModeStats], means_h: np.ndarray, lam: float, plot_u: Any):
         """One softmax over all samples (shares a_m), the blend sum_m a_m ubar_m, and the safety guard."""
         s = self.settings
         shares = mode_shares([st.rho for st in ok], [st.log_eta for st in ok], lam)
         blend = np.tensordot(shares, means_h, axes=1)
         seqs = np.concatenate([blend[None], means_h])
-        p_nominal, p_safety = p[None, :], self._p_row(p, self.p_safety_weights)[None, :]
         n = len(seqs)
-        cost, traj, plot = self._reroll(x, np.concatenate([seqs, seqs]),
-                                        np.concatenate([np.repeat(p_nominal, n, 0),
-                                                        np.repeat(p_safety, n, 0)]),
-                                        plot_u)
-        nominal, safety = cost[:n], cost[n:]
+        nominal, safety, traj, plot = self._reroll_scored(x, seqs, p, plot_u)
         # candidates: the blend first, then the mode means by share; the first one that is safe enough wins
         order = [0, *(1 + np.argsort(-shares, kind="stable"))]
         finite = np.where(np.isfinite(safety), safety, np.inf)
@@ -452,12 +456,8 @@ class MultiModalMPPI(_SamplingController):
         """Ablation: re-roll the mode means under the nominal weights and blend them by those costs."""
         s = self.settings
         n = len(means_h)
-        p_nominal, p_safety = p[None, :], self._p_row(p, self.p_safety_weights)[None, :]
-        cost, traj, plot = self._reroll(x, np.concatenate([means_h, means_h]),
-                                        np.concatenate([np.repeat(p_nominal, n, 0),
-                                                        np.repeat(p_safety, n, 0)]),
-                                        plot_u)
-        nominal = np.where(np.isfinite(cost[:n]), cost[:n], np.inf)
+        raw_nominal, safety, traj, plot = self._reroll_scored(x, means_h, p, plot_u)
+        nominal = np.where(np.isfinite(raw_nominal), raw_nominal, np.inf)
         if not np.isfinite(nominal).any():
             raise FloatingPointError("every mode mean has a non-finite cost")
         alpha = np.exp(-(nominal - nominal.min()) / s.combine_temperature)
@@ -466,11 +466,11 @@ class MultiModalMPPI(_SamplingController):
         u_plan, x_plan, plan_cost = means_h[best], traj[best], float(nominal[best])
         if n > 1 and alpha.max() < 1.0 - 1e-9:
             blend = np.tensordot(alpha, means_h, axes=1)
-            b_cost, b_traj, _ = self._reroll(x, blend[None], p_nominal)
+            b_cost, b_traj, _ = self._reroll(x, blend[None], p[None, :])
             if np.isfinite(b_cost[0]) and b_cost[0] <= plan_cost:
                 u_plan, x_plan, plan_cost = blend, b_traj[0], float(b_cost[0])
-        costs = {"nominal": cost[:n], "safety": cost[n:]}
-        return u_plan, x_plan, plan_cost, alpha, costs, traj[:n], plot, ""
+        costs = {"nominal": raw_nominal, "safety": safety}
+        return u_plan, x_plan, plan_cost, alpha, costs, traj, plot, ""
 
 
 __all__ = ["MPPI", "MPPIZero", "MultiModalMPPI", "Input", "SAFETY_TERMS", "default_mode_weights",
