@@ -40,6 +40,7 @@ import casadi as ca
 
 from model.params import GRAVITY_MPS2, CostWeights, Limits, VehicleParams
 from model.path import contouring_lag, lateral_offset, reference_point
+from model.tyre import smooth_max
 from model.vehicle import Input, State, sideslip_rad, slip_speed, stable_slip_speed_floor, tyre_state
 
 SX = Any
@@ -55,6 +56,11 @@ SMOOTH_WIDTHS = {
     "friction_limit": 0.01,  # fraction of mu F_z
     "low_speed": 0.1,  # m/s
 }
+
+
+#: Width [m] of the smooth min in the smooth road-edge term (the four body corners enter and leave the band
+#: one by one; with the exact min IPOPT hit its time limit in 40 % of the steps of a double lane change).
+SMOOTH_EDGE_WIDTH_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -141,7 +147,9 @@ def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False
     edge = 0.0
     for d in body_corner_offsets(x_next, veh, ref):
         for gap in (ctx.left_edge_m - d, d - ctx.right_edge_m):
-            edge += ca.fmin(gap - lim.safe_dist_edge_m, 0.0) ** 2
+            inside = gap - lim.safe_dist_edge_m
+            # smooth: a smooth min, so that the NLP's Hessian has no jump where a corner enters the band
+            edge += (-smooth_max(-inside, 0.0, SMOOTH_EDGE_WIDTH_M) if smooth else ca.fmin(inside, 0.0)) ** 2
 
     terms.update(
         contour=e_c**2,

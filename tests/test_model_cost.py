@@ -143,3 +143,14 @@ def test_weights_scale_terms_and_breakdown_sums_to_stage_cost():
     w = SM.layout.check(p)[SM.layout.slice("weights")]
     raw = np.asarray(SM.terms(x_next, u, 3, p)).ravel()
     np.testing.assert_allclose(parts, w * raw, rtol=1e-12)
+
+
+def test_smooth_road_edge_term_follows_the_exact_one():
+    smooth = build_step(smooth=True)
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    limit = -1.75 + 0.5 * VehicleParams().body_width_m + LIM.safe_dist_edge_m
+    for depth in (0.5, 1.0):  # well inside the band: within the smoothing's w^2 / 4 per corner
+        exact, soft = (terms(state(y=limit - depth), path=path, model=m)["road_edge"] for m in (SM, smooth))
+        assert soft == pytest.approx(exact, rel=0.1)
+    far = terms(state(y=limit + 0.5), path=path, model=smooth)["road_edge"]
+    assert 0.0 <= far < 1e-3  # outside the band it fades to (almost) nothing
