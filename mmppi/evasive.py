@@ -19,9 +19,9 @@ friction budget between the lateral and the longitudinal direction:
 4. Steering (`swerve_inputs`): the heading relative to the path follows from the lateral speed,
    psi_rel = asin(e' / v); its rate r gives the single-track steady-state steer angle
    d = (L + K_us v^2) r / v, K_us = m (l_r / C_f - l_f / C_r) / L, v(t) from the braking profile. The car
-   answers with a lag (its yaw response, tau = m v / (C_f + C_r) = 0.13 s at 100 km/h, plus any actuator
-   lag `preview_s`), and a profile flown without compensating it overshoots its target and keeps a heading
-   at the end: the steer angle is taken for r + tau r' (first-order inversion of the lag).
+   answers with a lag (its yaw response, tau = m v / (C_f + C_r) = 0.13 s at 100 km/h), and a profile flown
+   without compensating it overshoots its target and keeps a heading at the end: the steer angle is taken
+   for r + tau r' (first-order inversion of the lag).
    The steer rate tracks d(t) within the steer-rate limit; the jerk reaches a_x as fast as the jerk limit
    allows.
 
@@ -39,12 +39,6 @@ from mmppi.modes import braking_limit_mps2, ego_velocity, jerk_to
 from model.params import GRAVITY_MPS2, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, Input, State
-
-#: Extra steering lag [s] inverted by the mode mean on top of the car's own yaw lag: none for the prediction
-#: model (its steer angle is a state); the plant probes of `scenarios.feasibility` add the actuator's.
-MODEL_STEER_PREVIEW_S = 0.0
-#: Share of the first-order lag inversion applied (1: all of it).
-YAW_LAG_INVERSION = 1.0
 
 
 @dataclass(frozen=True)
@@ -93,7 +87,7 @@ def lateral_room_m(path: ReferencePath, veh: VehicleParams, lim: Limits) -> tupl
 
 
 def plan_swerve(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
-                lateral_share: float = 0.8, extra_lag_s: float = MODEL_STEER_PREVIEW_S) -> Swerve:
+                lateral_share: float = 0.8) -> Swerve:
     """Where to swerve around `obstacle` (row x, y, vx, vy, radius) and how hard (module docstring)."""
     xr, yr, phi = (float(v) for v in path.point(float(x[State.THETA])))
     d_obs = float(np.array([-math.sin(phi), math.cos(phi)]) @ (obstacle[:2] - [xr, yr]))
@@ -102,7 +96,7 @@ def plan_swerve(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: V
     left, right = d_obs + clearance, d_obs - clearance
     # free space beside the obstacle on each side; prefer the side with more, if it fits the road
     target = left if hi - left >= right - lo else right
-    return swerve_to(x, float(np.clip(target, lo, hi)), path, veh, lim, lateral_share, extra_lag_s)
+    return swerve_to(x, float(np.clip(target, lo, hi)), path, veh, lim, lateral_share)
 
 
 def yaw_lag_s(veh: VehicleParams, speed_mps: float) -> float:
@@ -112,7 +106,7 @@ def yaw_lag_s(veh: VehicleParams, speed_mps: float) -> float:
 
 
 def swerve_to(x: np.ndarray, target_m: float, path: ReferencePath, veh: VehicleParams, lim: Limits,
-              lateral_share: float = 0.8, extra_lag_s: float = MODEL_STEER_PREVIEW_S) -> Swerve:
+              lateral_share: float = 0.8) -> Swerve:
     """The time-optimal friction-limited move of the lateral offset to `target_m` (path frame)."""
     xr, yr, phi = (float(v) for v in path.point(float(x[State.THETA])))
     normal = np.array([-math.sin(phi), math.cos(phi)])
@@ -122,8 +116,7 @@ def swerve_to(x: np.ndarray, target_m: float, path: ReferencePath, veh: VehicleP
     a_lat = lateral_share * a_total
     # the friction circle's remainder, at most what both axles bear while cornering at a_lat
     a_lon = max(-math.sqrt(max(a_total**2 - a_lat**2, 0.0)), braking_limit_mps2(veh, lim, a_lat))
-    lag = yaw_lag_s(veh, float(x[State.VX])) + extra_lag_s
-    sign, t1, t2 = lateral_bang_bang(error, lateral_speed, a_lat, lag)
+    sign, t1, t2 = lateral_bang_bang(error, lateral_speed, a_lat, yaw_lag_s(veh, float(x[State.VX])))
     return Swerve(-error, a_lat, a_lon, sign, t1, t1 + t2, lateral_speed)
 
 
@@ -137,15 +130,14 @@ def lateral_speed_profile(swerve: Swerve, times_s: np.ndarray) -> np.ndarray:
 
 
 def evasive_mode(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
-                 steps: int, dt_s: float, lateral_share: float = 0.8,
-                 preview_s: float = MODEL_STEER_PREVIEW_S) -> tuple[np.ndarray, Swerve]:
+                 steps: int, dt_s: float, lateral_share: float = 0.8) -> tuple[np.ndarray, Swerve]:
     """(T, nu) analytical friction-limited swerve around `obstacle` (module docstring) and its plan."""
-    swerve = plan_swerve(x, obstacle, path, veh, lim, lateral_share, preview_s)
-    return swerve_inputs(x, swerve, veh, lim, steps, dt_s, preview_s=preview_s), swerve
+    swerve = plan_swerve(x, obstacle, path, veh, lim, lateral_share)
+    return swerve_inputs(x, swerve, veh, lim, steps, dt_s), swerve
 
 
 def swerve_inputs(x: np.ndarray, swerve: Swerve, veh: VehicleParams, lim: Limits, steps: int, dt_s: float,
-                  brake: bool = True, preview_s: float = MODEL_STEER_PREVIEW_S) -> np.ndarray:
+                  brake: bool = True) -> np.ndarray:
     """(T, nu) steer rates and jerks that fly `swerve` from state x (step 4 of the module docstring); with
     `brake=False` the acceleration is held (a swerve at speed)."""
     u = np.zeros((steps, NU))
@@ -158,11 +150,10 @@ def swerve_inputs(x: np.ndarray, swerve: Swerve, veh: VehicleParams, lim: Limits
     v_edges = np.r_[max(float(x[State.VX]), 1.0), v]
     psi_rel = np.arcsin(np.clip(lateral_speed_profile(swerve, edges) / v_edges, -0.99, 0.99))
     yaw_rate = np.diff(psi_rel) / dt_s  # r over each step
-    # first-order inversion of the yaw lag tau: command r + tau r', r' from the previous step's rate (the
-    # car's current one before the first), tau = the car's own m v / (C_f + C_r) plus the extra lag
-    # `preview_s` (actuators)
-    tau = np.array([yaw_lag_s(veh, vk) for vk in v]) + preview_s
-    kick = YAW_LAG_INVERSION * tau * np.diff(np.r_[float(x[State.R]), yaw_rate]) / dt_s
+    # first-order inversion of the yaw lag tau = m v / (C_f + C_r): command r + tau r', r' from the previous
+    # step's rate (the car's current one before the first)
+    tau = np.array([yaw_lag_s(veh, vk) for vk in v])
+    kick = tau * np.diff(np.r_[float(x[State.R]), yaw_rate]) / dt_s
     L = veh.wheelbase_m
     k_us = veh.mass_kg * (veh.lr_m / veh.cornering_stiffness_front_npr
                           - veh.lf_m / veh.cornering_stiffness_rear_npr) / L
