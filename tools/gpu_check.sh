@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Everything that needs a GPU, in one device call: kernel correctness against the C float64 reference, the
 # CUDA tests, timings of our backends, and a closed-loop campaign on the cuda backend. Run on the device
-# machine from the repo root with build/casadi_slim (../shared/tools/casadi-slim build/casadi_slim) and
+# machine from the repo root with build/casadi_slim (bash tools/casadi_slim.sh) and
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
 #   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
 set -u
