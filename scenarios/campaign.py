@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from scenarios import catalog
+from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
 from scenarios.runner import DEMO_SCENARIOS, write_json_atomic, write_text_atomic
 
 #: The brake mode counts as weighed when its share reaches this after the reveal (issue 9's criterion).
@@ -42,17 +43,17 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _one_run(job: tuple[str, str, int, str, int, dict[str, Any], Any]) -> dict[str, Any]:
+def _one_run(job: tuple[str, str, int, str, int, dict[str, Any], Any, str]) -> dict[str, Any]:
     """One closed loop in a worker (module-level so that it pickles)."""
     from mmppi.settings import MPPISettings
     from scenarios.closed_loop import run_closed_loop
 
-    name, controller, seed, backend, samples, overrides, faults = job
+    name, controller, seed, backend, samples, overrides, faults, actuation = job
     settings = (MPPISettings.from_dict({"backend": backend, "seed": seed, "samples": samples, **overrides})
                 if overrides and controller != "nlp" else None)
     scenario = catalog.load(name)
     summary = run_closed_loop(scenario, controller, backend, seed, samples, settings=settings,
-                              faults=faults).summary
+                              faults=faults, actuation=actuation).summary
     summary["settings_overrides"] = dict(overrides)
     return summary
 
@@ -60,7 +61,8 @@ def _one_run(job: tuple[str, str, int, str, int, dict[str, Any], Any]) -> dict[s
 def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
                  samples: int = 2600, jobs: int = 1, first_seed: int = 0,
-                 overrides: dict[str, Any] | None = None, faults: Any = None) -> list[dict[str, Any]]:
+                 overrides: dict[str, Any] | None = None, faults: Any = None,
+                 actuation: str = DEFAULT_ACTUATION) -> list[dict[str, Any]]:
     """Run the campaign (module docstring); `overrides` are `MPPISettings` fields for the sampling ones."""
     from mmppi.settings import MPPISettings
 
@@ -72,7 +74,9 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     table_path = out_dir / "results.md"
     if table_path.exists():
         table_path.unlink()
-    runs = [(s, c, k, backend, samples, overrides, faults) for s in scenarios for c in controllers
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
+    runs = [(s, c, k, backend, samples, overrides, faults, actuation) for s in scenarios for c in controllers
             for k in range(first_seed, first_seed + seeds)]
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()

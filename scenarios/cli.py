@@ -64,7 +64,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
     out = _output_dir(args.out or f"results/{args.scenario}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
-                  args.speed, args.plant, args.latency, out, faults=_faults(args.fault))
+                  args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
+                  actuation=args.actuation)
     return 0 if res.summary["success"] or not args.strict else 1
 
 
@@ -107,7 +108,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     out = _output_dir(args.out or f"results/{args.scenario}")
     compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
-            latency=args.latency, faults=_faults(args.fault))
+            latency=args.latency, faults=_faults(args.fault), actuation=args.actuation)
     return 0
 
 
@@ -132,7 +133,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     run_campaign(_output_dir(args.out), scenarios, tuple(_controllers(args.controllers)), args.seeds,
                  args.backend, args.samples, args.jobs, args.first_seed, _settings_overrides(args.setting),
-                 _faults(args.fault))
+                 _faults(args.fault), args.actuation)
     return 0
 
 
@@ -162,7 +163,14 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_fault_option(p: argparse.ArgumentParser) -> None:
+    """--fault, and --actuation (how plans become actuator commands; both closed-loop options)."""
+    from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
     from scenarios.faults import PRESETS
+
+    p.add_argument("--actuation", default=DEFAULT_ACTUATION, choices=ACTUATIONS,
+                   help="integrate: the applied rates integrated into the commands; lead: the plan one "
+                        "actuator lag ahead, from the measured actuator outputs (docs/closed_loop.md; "
+                        "default: %(default)s)")
 
     p.add_argument("--fault", action="append", metavar="NAME|KEY=VALUE",
                    help=f"inject a fault (repeatable): a preset ({', '.join(PRESETS)}) or a field of "

@@ -3,13 +3,14 @@
 Per control period (50 plant steps of 1 ms):
 1. state estimate: the plant's X, Y, psi, vx, vy, r; theta = the arc length of the path point closest to
    the car (a projection, so that a swerve does not leave theta running ahead of the car); delta and ax
-   are the controller's own command integrators (what it asked the actuators for; the plant's actuators
-   track them with their own dynamics). Optional Gaussian measurement noise.
+   per `actuation` (`scenarios.actuation`): the measured actuator outputs ("lead", the default) or the
+   controller's own command integrators ("integrate"). Optional Gaussian measurement noise.
 2. perceived obstacles (latched reveal, `scenarios.world.Perception`);
-3. `plan = controller.step(x_est, obstacles)`; the applied rates (steer rate, jerk) are held for the period
-   and integrated at 1 kHz into the steer-angle and acceleration commands (clipped to the limits). In
-   latency mode the new rates take effect only after the measured solve time; otherwise the plant waits
-   for the controller (lockstep).
+3. `plan = controller.step(x_est, obstacles)`; "integrate": the applied rates (steer rate, jerk) are held
+   for the period and integrated at 1 kHz into the steer-angle and acceleration commands; "lead": the
+   commands are the plan's steer angle and acceleration one actuator lag ahead (both clipped to the
+   limits). In latency mode the new plan takes effect only after the measured solve time; otherwise the
+   plant waits for the controller (lockstep).
 4. checks every 5 ms: collision (an ego collision circle overlaps an obstacle's true shape), off road (a
    body corner beyond a road edge), loss of control (the plant's spin flag).
 The run ends at the goal (passed `goal_s_m`), a safe stop (speed < 0.1 m/s held 0.5 s, no collision),
@@ -31,10 +32,12 @@ from mmppi.modes import MODES
 from mmppi.settings import ControllerSettings
 from model.params import Limits
 from model.vehicle import NX, Input, State
+from scenarios.actuation import DEFAULT_ACTUATION, Actuation
 from scenarios.catalog import Scenario
 from scenarios.faults import NOISE_STD, Faults
 from scenarios.metrics import StopDetector, clearance_m
 from scenarios.metrics import off_road as is_off_road
+from scenarios.plant_params import PlantParams
 from scenarios.prediction_params import prediction_vehicle
 
 PLANT_DT_S = 1e-3
@@ -91,15 +94,19 @@ def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int
     return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
 
 
-def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> Any:
-    """The plant on the scenario's road; `steer_rate_scale` scales its steering actuator's rate limit."""
-    from scenarios.plant_params import PlantParams
-
+def plant_params(steer_rate_scale: float = 1.0) -> PlantParams:
+    """The plant's parameters; `steer_rate_scale` scales its steering actuator's rate limit (a fault)."""
     params = PlantParams()
     if steer_rate_scale != 1.0:
         steering = dataclasses.replace(params.steering,
                                        rate_limit_per_s=params.steering.rate_limit_per_s * steer_rate_scale)
         params = dataclasses.replace(params, steering=steering)
+    return params
+
+
+def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> Any:
+    """The plant on the scenario's road; `steer_rate_scale` scales its steering actuator's rate limit."""
+    params = plant_params(steer_rate_scale)
     if kind == "double-track":
         from scenarios.plant import DoubleTrackPlant
 
@@ -113,10 +120,12 @@ def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> 
 
 def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
                     samples: int = 2600, plant: str = "double-track", latency: bool = False,
-                    progress: Any = None, settings: Any = None, faults: Faults | None = None) -> RunResult:
+                    progress: Any = None, settings: Any = None, faults: Faults | None = None,
+                    actuation: str = DEFAULT_ACTUATION) -> RunResult:
     """Run one scenario closed loop; `progress(text)` is called about once per simulated second.
 
-    `faults` (`scenarios.faults`) are added to the scenario's own `[faults]`.
+    `faults` (`scenarios.faults`) are added to the scenario's own `[faults]`. `actuation`: how plans become
+    actuator commands, "integrate" or "lead" (`scenarios.actuation`).
     """
     rng = np.random.default_rng(seed)
     faults = scenario.faults.merged(**(faults.active if faults else {}))
@@ -134,11 +143,10 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     sim.reset(x_m=x0 - math.sin(psi0) * scenario.ego_y_m, y_m=y0 + math.cos(psi0) * scenario.ego_y_m,
               psi_rad=psi0, speed_mps=scenario.speed_mps)
     control_dt_s = ctl.settings.dt_s
+    act = Actuation(actuation, plant_params(faults.steer_rate_scale), lim, control_dt_s)
     steps_per_ctrl = round(control_dt_s / PLANT_DT_S)
     first_obstacle_s = min((path.project(*ob.centre(0.0), ob.centre(0.0)[0]) for ob in scenario.obstacles),
                            default=math.inf)
-    cmd_steer = cmd_ax = 0.0
-    u = np.zeros(2)
     theta = 0.0
     rows: list[list[float]] = []
     plans_xy, rollouts_xy, rollout_modes, selected = [], [], [], []
@@ -157,7 +165,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
             st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps)
         if faults.state_noise:
             x_est[[State.X, State.Y, State.PSI, State.VX, State.VY]] += rng.normal(0.0, NOISE_SCALE)
-        x_est[State.THETA], x_est[State.DELTA], x_est[State.AX] = theta, cmd_steer, cmd_ax
+        x_est[State.THETA] = theta
+        x_est[State.DELTA], x_est[State.AX] = act.estimate(st.steer_rad, st.accel_actuator_mps2)
         speed = math.hypot(st.vx_mps, st.vy_mps)
         if "speed_at_first_obstacle_mps" not in events and theta >= first_obstacle_s:
             events["speed_at_first_obstacle_mps"] = speed
@@ -180,19 +189,17 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
         rollout_modes.append(plan.rollout_modes)
         rows.append([t, st.x_m, st.y_m, st.psi_rad, st.vx_mps, st.vy_mps, st.r_radps, st.steer_rad,
                      st.ax_mps2, st.ay_mps2, float(np.max(st.friction_usage)), st.sideslip_rad, theta,
-                     cmd_steer, cmd_ax, plan.u_applied[Input.DELTA_RATE], plan.u_applied[Input.JERK], solve,
+                     act.steer_rad, act.ax_mps2, plan.u_applied[Input.DELTA_RATE], plan.u_applied[Input.JERK],
+                     solve,
                      plan.tcpa_s, len(perceived), float(plan.fallback), *(plan.share(m) for m in MODES),
                      float(bool(plan.modes_active_reason)), float(bool(plan.guard)), plan.ess,
                      plan.temperature, plan.cost])
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
         for j in range(steps_per_ctrl):
             if j == delay:
-                u = plan.u_applied
-            cmd_steer = float(np.clip(cmd_steer + u[Input.DELTA_RATE] * PLANT_DT_S, -lim.max_steer_rad,
-                                      lim.max_steer_rad))
-            cmd_ax = float(np.clip(cmd_ax + u[Input.JERK] * PLANT_DT_S, lim.min_accel_mps2,
-                                   lim.max_accel_mps2))
+                act.apply(t, plan.u_applied, plan.u_plan, x_est[State.DELTA], x_est[State.AX])
             try:
+                cmd_steer, cmd_ax = act.command(sim.state.t_s, PLANT_DT_S)
                 if delayed:
                     delayed.append((cmd_steer, cmd_ax))
                     sim.step(*delayed.popleft())
@@ -240,7 +247,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
                "invalid": invalid, "reveal_step": reveal_step}
     summary = _summary(world, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
                        outcome, events, plant, latency, time.perf_counter() - wall0)
-    summary["faults"] = faults.active
+    summary["faults"], summary["actuation"] = faults.active, actuation
     return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
                      events)
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from scenarios import catalog
+from scenarios.actuation import DEFAULT_ACTUATION
 from scenarios.closed_loop import RunResult, run_closed_loop
 from scenarios.figures import plot_compare, plot_snapshots, plot_timeseries
 
@@ -83,13 +84,13 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
             samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
             speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
             out_dir: Path | None = None, verbose: bool = True, settings: Any = None,
-            faults: Any = None) -> RunResult:
+            faults: Any = None, actuation: str = DEFAULT_ACTUATION) -> RunResult:
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = print if verbose else None
     if verbose:
         print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
-                             settings=settings, faults=faults)
+                             settings=settings, faults=faults, actuation=actuation)
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:
