@@ -31,14 +31,24 @@ def test_every_scenario_runs_headless(name, tmp_path):
 
 
 def test_mmppi_stops_before_the_obstacle_on_low_friction():
-    # the paper's low-friction behaviour; measured: a stop before A with ~1.9 m of clearance in 6 of 6 seeds
+    # the paper's low-friction behaviour; measured: a stop before A, clearance >= 2.7 m, in 20 of 20 seeds
     s = run_closed_loop(catalog.load("dlc-low-mu"), "mmppi", samples=2600, seed=0).summary
     assert s["success"] and s["stopped_before_first_obstacle"] and not s["collision"], s
     assert s["min_clearance_m"] > 0.5 and s["mode_share_max"]["brake"] > 0.5
 
 
+def test_mmppi_brakes_first_then_evades_on_the_double_lane_change():
+    # the paper's dlc behaviour, with the default actuation (the plan one actuator lag ahead); with
+    # "integrate" this run leaves the road (RESULTS.md)
+    s = run_closed_loop(catalog.load("dlc-ttc2.0"), "mmppi", samples=2600, seed=0).summary
+    assert s["actuation"] == "lead"
+    assert s["success"] and not s["stopped_before_first_obstacle"], s
+    assert s["mode_share_max"]["brake"] >= 0.05 and s["mode_share_max"]["evasive"] >= 0.05
+    assert s["speed_at_first_obstacle_mps"] < 0.85 * s["initial_speed_mps"], s
+
+
 def test_mmppi_accelerates_past_the_occluded_cyclists():
-    # the paper's occlusion behaviour; measured: passes at ~79 km/h (from 70 km/h) in 6 of 6 seeds
+    # the paper's occlusion behaviour; measured: passes at ~78 km/h (from 70 km/h) in 20 of 20 seeds
     s = run_closed_loop(catalog.load("occlusion"), "mmppi", samples=2600, seed=0).summary
     assert s["success"] and s["speed_at_first_obstacle_mps"] > s["initial_speed_mps"], s
     assert s["mode_share_max"]["accel"] > 0.5

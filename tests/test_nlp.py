@@ -2,6 +2,7 @@
 the fallback on bad input, quiet solver output, and one closed-loop run."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -26,7 +27,8 @@ def smooth_ev():
 
 @pytest.fixture(scope="module")
 def ctl():
-    return NLPController(v_ref_mps=20.0)
+    # these tests check the solution, not the speed: no wall-time limit (a loaded CI machine hit 1 s)
+    return NLPController(NLPSettings(max_wall_time_s=math.inf), v_ref_mps=20.0)
 
 
 def rollout(ev, x0, U, p):
