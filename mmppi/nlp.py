@@ -1,4 +1,5 @@
-"""NLP MPC baseline: multiple shooting on the smooth model cost, solved by IPOPT (or FATROP).
+"""NLP MPC baseline: multiple shooting on the smooth model cost, solved by IPOPT (with generated derivatives,
+`mmppi.nlp_derivatives`), by one real-time SQP iteration per step (`mmppi.nlp_rti`) or by FATROP.
 
 The problem (`mmppi.nlp_problem`) is built once, parametric in the initial state and the parameter vector
 `p` of `model.layout`, and solved every control step warm-started from the previous solution shifted one
@@ -25,9 +26,12 @@ from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX
 
-SOLVERS = ("ipopt", "fatrop")
+SOLVERS = ("ipopt", "sqp-rti", "fatrop")
+#: "generated": IPOPT's derivatives from per-stage functions compiled to C (`mmppi.nlp_derivatives`);
+#: "casadi": CasADi's AD of the whole SX NLP, evaluated in its virtual machine (no compiler needed)
+DERIVATIVES = ("generated", "casadi")
 #: iterations per solve when `NLPSettings.max_iter` is None
-DEFAULT_ITERATIONS = {"ipopt": 100, "fatrop": 100}
+DEFAULT_ITERATIONS = {"ipopt": 100, "sqp-rti": 1, "fatrop": 100}
 #: IPOPT / FATROP return statuses that count as a solution (besides stats["success"])
 ACCEPTED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -36,14 +40,19 @@ ACCEPTED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 class NLPSettings(ControllerSettings):
     """Settings of `NLPController`: the shared `ControllerSettings` plus its solver (units in the names).
 
-    solver: "ipopt" (interior point, the reference) or "fatrop" (structure-exploiting interior point for
-        optimal control; penalties only, `hard_obstacles=False`; prints its log whatever print_level).
+    solver: "ipopt" (interior point, the converged reference), "sqp-rti" (one QP per control step,
+        `mmppi.nlp_rti`; max_iter and the tolerances do not apply) or "fatrop" (structure-exploiting
+        interior point for optimal control; penalties only, `hard_obstacles=False`,
+        `derivatives="casadi"`; prints its log whatever print_level).
+    derivatives: "generated" (compiled per-stage functions, cached; needs gcc) or "casadi" (see DERIVATIVES).
     max_iter: iterations per solve; None: 100.
     max_wall_time_s, max_cpu_time_s: time limit of one solve (IPOPT's own limits; fatrop has none: a solve
         that took longer than max_wall_time_s is treated as failed); inf: none.
     tol, acceptable_tol: convergence tolerances (IPOPT `tol`, `acceptable_tol`; FATROP `tol` only).
     print_level: solver output, 0 quiet (IPOPT 0..12).
     warm_start: start from the previous solution shifted; warm_start_duals: its multipliers too.
+    rti_hessian_floor: "sqp-rti": smallest eigenvalue of each stage's cost Hessian in the QP.
+    rti_slack_weight: "sqp-rti": L1 weight of the slack of a linearised collision constraint [1/m^2].
     hard_obstacles: no overlap of an ego circle with an obstacle as hard constraints (besides the cost's
         safety-distance penalty); False: the obstacles are penalties only (docs/nlp.md).
     """
@@ -51,6 +60,7 @@ class NLPSettings(ControllerSettings):
     TOML_TABLE: ClassVar[str] = "nlp"
 
     solver: str = "ipopt"
+    derivatives: str = "generated"
     max_iter: int | None = None
     max_wall_time_s: float = 1.0
     max_cpu_time_s: float = math.inf
@@ -60,16 +70,25 @@ class NLPSettings(ControllerSettings):
     warm_start: bool = True
     warm_start_duals: bool = True
     hard_obstacles: bool = True
+    rti_hessian_floor: float = 1e-6
+    rti_slack_weight: float = 1e4
 
     def __post_init__(self) -> None:
         super().__post_init__()
         bad = self._bad
         if self.solver not in SOLVERS:
             raise bad("solver", f"one of {SOLVERS}")
+        if self.derivatives not in DERIVATIVES:
+            raise bad("derivatives", f"one of {DERIVATIVES}")
+        if self.solver == "fatrop" and self.derivatives != "casadi":
+            raise bad("derivatives", "'casadi' with solver 'fatrop' (it reads the structure of the SX NLP)")
         it = self.max_iter
         if it is not None and (not isinstance(it, int) or isinstance(it, bool) or it < 1):
             raise bad("max_iter", "None or an integer >= 1")
-        for name in ("max_wall_time_s", "max_cpu_time_s", "tol", "acceptable_tol"):
+        if self.solver == "sqp-rti" and it not in (None, 1):
+            raise bad("max_iter", "None or 1 with solver 'sqp-rti' (one QP per control step)")
+        for name in ("max_wall_time_s", "max_cpu_time_s", "tol", "acceptable_tol", "rti_hessian_floor",
+                     "rti_slack_weight"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and not isinstance(value, bool) and value > 0
                     and not math.isnan(value)):
@@ -227,6 +246,9 @@ class NLPController:
         self.lam_w, self.lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
         self.solved_last = True
         timings["iterations"] = float(stats.get("iter_count", float("nan")))
+        for phase in ("preparation", "feedback"):  # sqp-rti
+            if f"t_{phase}_ms" in stats:
+                timings[phase] = float(stats[f"t_{phase}_ms"])
         return self._plan(x, obs, U, X, cost, False, status, timings, t0)
 
     def _status(self, stats: dict[str, Any], solve_ms: float) -> tuple[str, bool]:

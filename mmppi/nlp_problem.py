@@ -26,6 +26,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mmppi import nlp_derivatives
 from model import build_step
 from model.cost import ego_circle_centres
 from model.params import EGO_CIRCLES
@@ -45,6 +46,7 @@ class Transcription:
     `ih` (T, n_h) the collision inequalities h >= 0 on x_{k+1} (n_h = 0 without hard obstacles).
     `lbg`, `ubg`: the bounds of g.
     `rollout`: (x0[nx], U[nu, T], p) -> (X[nx, T+1], cost) — the same smooth step, single shooting.
+    `step`: the model's smooth step `(x, u, k, p) -> (x_next, cost)`; `layout` its parameter layout.
     """
 
     horizon: int
@@ -57,6 +59,13 @@ class Transcription:
     lbg: np.ndarray
     ubg: np.ndarray
     rollout: ca.Function
+    step: ca.Function
+    layout: Any
+
+    @property
+    def n_h(self) -> int:
+        """Collision constraints per stage."""
+        return int(self.ih.shape[1])
 
     @property
     def n_w(self) -> int:
@@ -136,19 +145,44 @@ def transcribe(horizon: int, n_obstacles: int, n_path_segments: int,
         total += c
     rollout = ca.Function("nlp_rollout", [x0, U, p], [ca.horzcat(*traj), total], ["x0", "U", "p"],
                           ["X", "cost"])
-    return Transcription(T, n_p, nlp, ix, iu, np.array(ig), ih_arr, lbg, ubg, rollout)
+    return Transcription(T, n_p, nlp, ix, iu, np.array(ig), ih_arr, lbg, ubg, rollout, sm.fn, sm.layout)
+
+
+def stage_functions(tr: Transcription) -> list[ca.Function]:
+    """The per-stage SX functions of the transcription's generated derivatives (`mmppi.nlp_derivatives`)."""
+    def collision(x_next: ca.SX, k: ca.SX, p: ca.SX) -> list[ca.SX]:
+        return _collision(x_next, k, p, tr.layout)
+
+    return nlp_derivatives.stage_functions(tr.step, collision, tr.n_params, tr.n_h)
+
+
+def generated_nlp(tr: Transcription, compiled: bool = True) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The NLP and its derivative options from the stage functions, compiled to C (`compiled`, cached in
+    the build cache; needs gcc) or evaluated by CasADi (the same assembly, for checks without a compiler)."""
+    fns = stage_functions(tr)
+    if compiled:
+        from codegen.external import compile_external
+
+        table = compile_external(fns, "nlp_stage")
+    else:
+        table = {f.name(): f for f in fns}
+    return nlp_derivatives.structured_nlp(tr.horizon, tr.n_params, tr.n_h, table)
 
 
 def _finite_or_big(value: float) -> float:
     return value if math.isfinite(value) else 1e20
 
 
-def make_solver(tr: Transcription, settings: Any) -> ca.Function:
-    """`nlpsol` of the transcription for `NLPSettings` (solver, iterations, tolerances, output)."""
+def make_solver(tr: Transcription, settings: Any) -> Any:
+    """`nlpsol` of the transcription for `NLPSettings` (solver, iterations, tolerances, output); for
+    "sqp-rti" the `mmppi.nlp_rti.RealTimeIteration` with the same call signature."""
     s = settings
     quiet = s.print_level == 0
     common = {"print_time": not quiet, "error_on_fail": False}
     if s.solver == "ipopt":
+        nlp, derivatives = tr.nlp, {}
+        if s.derivatives == "generated":
+            nlp, derivatives = generated_nlp(tr)
         ipopt = {
             "max_iter": s.iterations, "tol": s.tol, "acceptable_tol": s.acceptable_tol,
             "max_wall_time": _finite_or_big(s.max_wall_time_s),
@@ -160,7 +194,19 @@ def make_solver(tr: Transcription, settings: Any) -> ca.Function:
             # and keep its iterates and multipliers off the bounds only by a little
             ipopt.update(warm_start_init_point="yes", mu_init=1e-4, warm_start_bound_push=1e-6,
                          warm_start_mult_bound_push=1e-6, warm_start_slack_bound_push=1e-6)
-        return ca.nlpsol("nlp_mpc", "ipopt", tr.nlp, {**common, "ipopt": ipopt})
+        return ca.nlpsol("nlp_mpc", "ipopt", nlp, {**common, **derivatives, "ipopt": ipopt})
+    if s.solver == "sqp-rti":
+        from codegen.external import compile_external
+        from mmppi.nlp_rti import RealTimeIteration
+
+        fns = stage_functions(tr)
+        kernel, table = None, {f.name(): f for f in fns}
+        if s.derivatives == "generated":  # the line search's rollouts on the compiled smooth kernel too
+            import codegen
+
+            table = compile_external(fns, "nlp_stage")
+            kernel = codegen.compile_rollout(tr.step, tr.horizon, backend="c", dtype="float64", threads=1)
+        return RealTimeIteration(tr, table, s.rti_hessian_floor, s.rti_slack_weight, rollout_kernel=kernel)
     if s.solver == "fatrop":
         fatrop = {"max_iter": s.iterations, "tol": s.tol, "print_level": s.print_level}
         if s.warm_start:

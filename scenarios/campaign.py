@@ -43,16 +43,19 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _one_run(job: tuple[str, str, int, str, int, dict[str, Any], Any, str]) -> dict[str, Any]:
+def _one_run(job: tuple[Any, ...]) -> dict[str, Any]:
     """One closed loop in a worker (module-level so that it pickles)."""
     from mmppi.settings import MPPISettings
     from scenarios.closed_loop import run_closed_loop
 
-    name, controller, seed, backend, samples, overrides, faults, actuation = job
+    name, controller, seed, backend, samples, overrides, faults, actuation, nlp_settings, latency = job
     settings = (MPPISettings.from_dict({"backend": backend, "seed": seed, "samples": samples, **overrides})
                 if overrides and controller != "nlp" else None)
+    if controller == "nlp":
+        settings = nlp_settings
     scenario = catalog.load(name)
-    summary = run_closed_loop(scenario, controller, backend, seed, samples, settings=settings,
+    summary = run_closed_loop(scenario, controller, backend, seed, samples, latency=latency,
+                              settings=settings,
                               faults=faults, actuation=actuation).summary
     summary["settings_overrides"] = dict(overrides)
     return summary
@@ -62,7 +65,8 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
                  samples: int = 2600, jobs: int = 1, first_seed: int = 0,
                  overrides: dict[str, Any] | None = None, faults: Any = None,
-                 actuation: str = DEFAULT_ACTUATION) -> list[dict[str, Any]]:
+                 actuation: str = DEFAULT_ACTUATION, nlp_settings: Any = None,
+                 latency: bool = False) -> list[dict[str, Any]]:
     """Run the campaign (module docstring); `overrides` are `MPPISettings` fields for the sampling ones."""
     from mmppi.settings import MPPISettings
 
@@ -76,8 +80,8 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
         table_path.unlink()
     if actuation not in ACTUATIONS:
         raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
-    runs = [(s, c, k, backend, samples, overrides, faults, actuation) for s in scenarios for c in controllers
-            for k in range(first_seed, first_seed + seeds)]
+    runs = [(s, c, k, backend, samples, overrides, faults, actuation, nlp_settings, latency)
+            for s in scenarios for c in controllers for k in range(first_seed, first_seed + seeds)]
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     if jobs > 1:
@@ -137,16 +141,22 @@ def _row(group: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def controller_label(summary: dict[str, Any]) -> str:
+    """The controller's name in tables: "nlp (sqp-rti)" for the NLP MPC with its solver, else the name."""
+    solver = summary.get("nlp_solver")
+    return f"{summary['controller']} ({solver})" if solver else summary["controller"]
+
+
 def aggregate_table(rows: list[dict[str, Any]]) -> str:
     head = ("| scenario | controller | success [95 % CI] | collision | off road | loss of control | "
             "stopped before 1st obstacle | brake share >= 5 % | median speed at 1st obstacle [km/h] | "
             "faster than initial at 1st obstacle | min clearance min / median [m] | "
             "peak sideslip max / median [deg] | median ESS after reveal | solve mean / worst p99 [ms] |")
     lines = [head, "|" + "---|" * 14]
-    keys = sorted({(r["scenario"], r["controller"]) for r in rows},
+    keys = sorted({(r["scenario"], controller_label(r)) for r in rows},
                   key=lambda k: (DEMO_SCENARIOS.index(k[0]) if k[0] in DEMO_SCENARIOS else 99, k[1]))
     for scen, ctl in keys:
-        a = _row([r for r in rows if r["scenario"] == scen and r["controller"] == ctl])
+        a = _row([r for r in rows if r["scenario"] == scen and controller_label(r) == ctl])
         lo, hi = a["interval"]
         n = a["n"]
         lines.append(

@@ -63,9 +63,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
     out = _output_dir(args.out or f"results/{args.scenario}/{args.controller}")
+    settings = _nlp_settings(args)
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
-                  actuation=args.actuation)
+                  actuation=args.actuation, settings=settings if args.controller == "nlp" else None)
     return 0 if res.summary["success"] or not args.strict else 1
 
 
@@ -78,6 +79,20 @@ def _controllers(text: str) -> list[str]:
     if bad or not names:
         raise ValueError(f"unknown controller(s) {bad or [text]}; choose from {', '.join(CONTROLLERS)}")
     return names
+
+
+def _nlp_settings(args: argparse.Namespace):
+    """`NLPSettings` from --nlp-settings FILE.toml (table [nlp]) and --nlp-solver (which wins); a bad value
+    is a ValueError naming the file and the field."""
+    from mmppi.nlp import NLPSettings
+
+    settings = NLPSettings.from_toml(args.nlp_settings) if args.nlp_settings else NLPSettings()
+    if args.nlp_solver:
+        try:
+            settings = settings.replace(solver=args.nlp_solver)
+        except ValueError as err:
+            raise ValueError(f"--nlp-solver {args.nlp_solver}: {err}") from err
+    return settings
 
 
 def _faults(items: list[str] | None):
@@ -108,7 +123,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     out = _output_dir(args.out or f"results/{args.scenario}")
     compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
-            latency=args.latency, faults=_faults(args.fault), actuation=args.actuation)
+            latency=args.latency, faults=_faults(args.fault), actuation=args.actuation,
+            nlp_settings=_nlp_settings(args), optimality=not args.no_optimality)
     return 0
 
 
@@ -133,7 +149,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     run_campaign(_output_dir(args.out), scenarios, tuple(_controllers(args.controllers)), args.seeds,
                  args.backend, args.samples, args.jobs, args.first_seed, _settings_overrides(args.setting),
-                 _faults(args.fault), args.actuation)
+                 _faults(args.fault), args.actuation, _nlp_settings(args), args.latency)
     return 0
 
 
@@ -159,6 +175,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"))
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     p.add_argument("--out", help="output directory")
+    _add_nlp_options(p)
     _add_fault_option(p)
 
 
@@ -175,6 +192,16 @@ def _add_fault_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", action="append", metavar="NAME|KEY=VALUE",
                    help=f"inject a fault (repeatable): a preset ({', '.join(PRESETS)}) or a field of "
                         "scenarios.faults.Faults, e.g. actuator_delay_s=0.1")
+
+
+def _add_nlp_options(p: argparse.ArgumentParser) -> None:
+    from mmppi.nlp import SOLVERS
+
+    p.add_argument("--nlp-solver", choices=SOLVERS,
+                   help="the nlp controller's solver: ipopt (converged, the reference) or sqp-rti (one "
+                        "QP per step) (docs/nlp.md; default: ipopt, or the file's)")
+    p.add_argument("--nlp-settings", metavar="FILE.toml",
+                   help="NLPSettings of the nlp controller from the [nlp] table of a TOML file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -208,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p)
     p.add_argument("--controllers", default="mmppi,mppi,nlp",
                    help=f"comma-separated, from {','.join(CONTROLLER_NAMES)} (default: %(default)s)")
+    p.add_argument("--no-optimality", action="store_true",
+                   help="skip the per-step comparison of the sampling controllers' plans with the converged "
+                        "NLP optimum from the same state (optimality.png, summary 'optimality')")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("demo", help="MMPPI vs MPPI on the four reference scenarios (what `make demo` runs)")
@@ -229,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
     p.add_argument("--samples", type=int, default=2600)
     p.add_argument("--out", default="results/campaign")
+    p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
+    _add_nlp_options(p)
     p.set_defaults(func=_cmd_campaign)
 
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")

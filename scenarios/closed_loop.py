@@ -121,17 +121,24 @@ def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> 
 def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
                     samples: int = 2600, plant: str = "double-track", latency: bool = False,
                     progress: Any = None, settings: Any = None, faults: Faults | None = None,
-                    actuation: str = DEFAULT_ACTUATION) -> RunResult:
+                    actuation: str = DEFAULT_ACTUATION, optimality: bool = False) -> RunResult:
     """Run one scenario closed loop; `progress(text)` is called about once per simulated second.
 
     `faults` (`scenarios.faults`) are added to the scenario's own `[faults]`. `actuation`: how plans become
-    actuator commands, "integrate" or "lead" (`scenarios.actuation`).
+    actuator commands, "integrate" or "lead" (`scenarios.actuation`). `optimality`: score every applied
+    plan against the converged NLP optimum from the same state (`scenarios.optimality`; not for "nlp").
     """
     rng = np.random.default_rng(seed)
     faults = scenario.faults.merged(**(faults.active if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
     ctl = make_controller(controller, believed, backend, seed, samples, settings)
+    checker = None
+    if optimality and controller != "nlp":
+        from scenarios.optimality import OptimalityCheck
+
+        checker = OptimalityCheck(vehicle=prediction_vehicle(believed.mu), path=believed.path,
+                                  v_ref_mps=believed.speed_mps)
     sim = make_plant(plant, world, faults.steer_rate_scale)
     body, lim = prediction_vehicle(world.mu), Limits()  # the ego body and the command limits
     perception = world.perception(body)
@@ -181,6 +188,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
             plan = dataclasses.replace(plan, u_applied=last_plan.u_plan[1].copy(),
                                        u_plan=last_plan.u_plan[1:])
         last_plan = plan
+        if checker is not None:
+            checker.check(x_est, perceived, plan.u_plan)
         solve = plan.timings_ms.get("total", float("nan"))
         solve_ms.append(solve)
         selected.append(plan.selected)
@@ -248,6 +257,12 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     summary = _summary(world, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
                        outcome, events, plant, latency, time.perf_counter() - wall0)
     summary["faults"], summary["actuation"] = faults.active, actuation
+    if controller == "nlp":
+        summary["nlp_solver"] = ctl.settings.solver
+        summary["nlp_derivatives"] = ctl.settings.derivatives
+    if checker is not None:
+        trace.update(checker.arrays())
+        summary["optimality"] = checker.summary()
     return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
                      events)
 

@@ -119,7 +119,9 @@ def plot_timeseries(results: list[RunResult], path: Path) -> Path:
     ax_share.set(ylabel="mode share of the weight", ylim=(-0.05, 1.05))
     if multimodal:
         ax_share.legend(fontsize=7, ncol=2)
-    ax_ess.set(ylabel="effective sample size", yscale="log")
+    ess = np.concatenate([r.trace["ess"] for r in results])
+    # a log axis with no positive value raises at layout time (the NLP MPC has no samples: all NaN)
+    ax_ess.set(ylabel="effective sample size", yscale="log" if np.any(ess > 0) else "linear")
     axes[2, 1].axhline(1.0, color="k", ls="--", lw=0.8)
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
@@ -156,6 +158,38 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
         ax2.fill_between(tr["t_s"], 0, 1, where=active, color="0.9", step="mid", label="modes active")
         ax2.set(xlabel="t [s]", ylabel="MMPPI mode share of the weight", ylim=(-0.05, 1.05))
         ax2.legend(fontsize=8, ncol=5)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_optimality(results: list[RunResult], path: Path) -> Path | None:
+    """Per control step: each checked run's plan cost and the NLP optimum from the same state (log scale),
+    and the relative gap (`scenarios.optimality`). None when no run was checked."""
+    checked = [r for r in results if "nlp_optimum" in r.trace]
+    if not checked:
+        return None
+    plt = _plt()
+    fig, (ax, ax_gap) = plt.subplots(2, 1, figsize=(12, 6.5), sharex=True)
+    for res in checked:
+        tr, s = res.trace, res.summary
+        colour = CONTROLLER_COLOURS.get(s["controller"])
+        ax.plot(tr["t_s"], tr["plan_cost_smooth"], color=colour, label=f"{s['controller']} plan")
+        ax.plot(tr["t_s"], tr["nlp_optimum"], color=colour, ls="--",
+                label=f"NLP optimum from {s['controller']}'s state")
+        a, b = tr["plan_cost_smooth"], tr["nlp_optimum"]
+        gap = (a - b) / np.maximum(np.abs(b), 1.0)
+        opt = s.get("optimality") or {}
+        med = opt.get("gap_median")
+        label = f"{s['controller']}: median {100 * med:.1f} %" if med is not None else s["controller"]
+        ax_gap.plot(tr["t_s"], 100 * gap, color=colour, label=label)
+        if "reveal_s" in res.events:
+            for a_ in (ax, ax_gap):
+                a_.axvline(res.events["reveal_s"], color=colour, ls=":", lw=0.8)
+    ax.set(ylabel="smooth cost of the plan", yscale="log",
+           title="plan cost against the converged NLP optimum from the same state, every control step")
+    ax.legend(fontsize=8)
+    ax_gap.set(xlabel="t [s]", ylabel="gap (J_plan - J_nlp) / max(|J_nlp|, 1) [%]", yscale="symlog")
+    ax_gap.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
 

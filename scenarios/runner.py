@@ -21,7 +21,7 @@ import numpy as np
 from scenarios import catalog
 from scenarios.actuation import DEFAULT_ACTUATION
 from scenarios.closed_loop import RunResult, run_closed_loop
-from scenarios.figures import plot_compare, plot_snapshots, plot_timeseries
+from scenarios.figures import plot_compare, plot_optimality, plot_snapshots, plot_timeseries
 
 DEMO_SCENARIOS = ("dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu")
 
@@ -84,13 +84,13 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
             samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
             speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
             out_dir: Path | None = None, verbose: bool = True, settings: Any = None,
-            faults: Any = None, actuation: str = DEFAULT_ACTUATION) -> RunResult:
+            faults: Any = None, actuation: str = DEFAULT_ACTUATION, optimality: bool = False) -> RunResult:
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = print if verbose else None
     if verbose:
         print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
-                             settings=settings, faults=faults, actuation=actuation)
+                             settings=settings, faults=faults, actuation=actuation, optimality=optimality)
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:
@@ -100,17 +100,24 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     return result
 
 
-def compare(scenario_name: str, controllers: list[str], out_dir: Path, **kwargs: Any) -> list[RunResult]:
+def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_settings: Any = None,
+            optimality: bool = False, **kwargs: Any) -> list[RunResult]:
+    """Each controller on the scenario; `nlp_settings` (`NLPSettings`) for "nlp"; `optimality`: the
+    sampling controllers' plans scored against the NLP optimum at every step (`scenarios.optimality`)."""
     scenario = catalog.load(scenario_name).with_overrides(kwargs.pop("mu", None), kwargs.pop("ttc_s", None),
                                                           kwargs.pop("speed_mps", None))
     results = []
     for name in controllers:
         res = run_one(scenario_name, name, out_dir=out_dir / name, mu=scenario.mu,
-                      ttc_s=scenario.reveal_ttc_s, speed_mps=scenario.speed_mps, **kwargs)
+                      ttc_s=scenario.reveal_ttc_s, speed_mps=scenario.speed_mps,
+                      settings=nlp_settings if name == "nlp" else None, optimality=optimality, **kwargs)
         results.append(res)
     plot_compare(results, scenario, out_dir / "compare.png")
     plot_timeseries(results, out_dir / "timeseries.png")
-    print(f"  wrote {out_dir}/compare.png, timeseries.png")
+    written = ["compare.png", "timeseries.png"]
+    if plot_optimality(results, out_dir / "optimality.png"):
+        written.append("optimality.png")
+    print(f"  wrote {out_dir}/{', '.join(written)}")
     return results
 
 
@@ -124,7 +131,15 @@ def _one_line(s: dict[str, Any]) -> str:
             f"final speed {s['final_speed_mps'] * 3.6:.0f} km/h, solve mean {s['solve_ms']['mean']:.2f} ms "
             f"p99 {s['solve_ms']['p99']:.2f} ms, wall {s['wall_time_s']:.1f} s"
             + (f"\n     largest mode shares after the reveal: {shares}" if shares else "")
-            + (f"\n     invalid: {s['invalid_reason']}" if s.get("invalid_reason") else ""))
+            + (f"\n     invalid: {s['invalid_reason']}" if s.get("invalid_reason") else "")
+            + (_optimality_line(s["optimality"]) if s.get("optimality") else ""))
+
+
+def _optimality_line(o: dict[str, Any]) -> str:
+    if o["gap_median"] is None:
+        return f"\n     optimality: no step checked ({o['solved']} of {o['steps']} NLP solves converged)"
+    return (f"\n     gap to the NLP optimum: median {100 * o['gap_median']:.1f} %, worst "
+            f"{100 * o['gap_max']:.1f} % ({o['solved']} of {o['steps']} steps)")
 
 
 def results_table(rows: list[dict[str, Any]]) -> str:

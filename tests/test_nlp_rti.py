@@ -1,0 +1,135 @@
+"""SQP real-time iteration: its QP model against the true cost, convergence to IPOPT's optimum when iterated,
+its fallback, the CLI's --nlp-solver / --nlp-settings, and the per-step optimality check."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mmppi.nlp import NLPController, NLPSettings
+from model.vehicle import NU, NX, State
+from scenarios.cli import main
+
+T = 50
+
+
+def obstacle_problem():
+    x = np.zeros(NX)
+    x[State.VX] = 20.0
+    return x, np.array([[40.0, -0.2, 0.0, 0.0, 0.7]])
+
+
+@pytest.fixture(scope="module")
+def rti():
+    return NLPController(NLPSettings(solver="sqp-rti"), v_ref_mps=20.0)
+
+
+def test_qp_gradient_is_the_cost_gradient(rti):
+    """The condensed QP's linear term is the gradient of the rollout cost w.r.t. the inputs."""
+    x, obs = obstacle_problem()
+    solver, tr = rti.solver, rti.problem
+    p, _ = rti.task.params(x, obs)
+    U = np.random.default_rng(1).normal(size=(T, NU)) * [0.05, 1.0]
+    X, c0 = tr.roll(x, U, p)
+    captured = {}
+    qp = solver.qp
+
+    class Spy:
+        def __call__(self, **args):
+            captured.update(args)
+            return qp(**args)
+
+        def stats(self):
+            return qp.stats()
+
+    solver.qp = Spy()
+    try:
+        solver(x0=tr.pack(X, U), p=np.r_[x, p], lbx=rti.lbw, ubx=rti.ubw, lbg=tr.lbg, ubg=tr.ubg)
+    finally:
+        solver.qp = qp
+    g = captured["g"][:T * NU]
+    d = np.random.default_rng(2).normal(size=T * NU) * np.tile([1e-6, 1e-5], T)
+    _, c1 = tr.roll(x, U + d.reshape(T, NU), p)
+    _, c2 = tr.roll(x, U - d.reshape(T, NU), p)
+    assert abs((c1 - c2) / 2 - g @ d) < 1e-3 * abs(g @ d)
+
+
+def test_iterated_rti_converges_to_the_ipopt_optimum(rti):
+    x, obs = obstacle_problem()
+    ref = NLPController(NLPSettings(max_wall_time_s=math.inf), v_ref_mps=20.0).step(x, obs, shift=False)
+    rti.reset()
+    costs = []
+    for _ in range(25):
+        plan = rti.step(x, obs, shift=False)
+        assert not plan.fallback, plan.status
+        costs.append(plan.cost)
+    assert {"preparation", "feedback", "total"} <= set(plan.timings_ms)
+    print(f"RTI costs {costs[0]:.1f} -> {costs[-1]:.4f}, IPOPT {ref.cost:.4f}")
+    assert all(b <= a + 1e-9 for a, b in zip(costs, costs[1:], strict=False))  # the line search never climbs
+    assert abs(costs[-1] - ref.cost) < 1e-3 * ref.cost
+    assert np.all(plan.u_plan >= rti.u_lo - 1e-12) and np.all(plan.u_plan <= rti.u_hi + 1e-12)
+
+
+def test_failed_qp_falls_back_to_the_shifted_plan(rti):
+    x, obs = obstacle_problem()
+    rti.reset()
+    first = rti.step(x, obs)
+    qp = rti.solver.qp
+
+    class Failing:  # a QP solver that reports an infeasible problem
+        def __call__(self, **args):
+            return qp(**args)
+
+        def stats(self):
+            return {**qp.stats(), "success": False, "return_status": "infeasible"}
+
+    rti.solver.qp = Failing()
+    try:
+        plan = rti.step(first.x_plan[1], obs)
+    finally:
+        rti.solver.qp = qp
+    assert plan.fallback and plan.status == "QP failed: infeasible", plan.status
+    assert np.allclose(plan.u_plan[:-1], first.u_plan[1:])
+
+
+def test_rti_settings_are_checked():
+    with pytest.raises(ValueError, match="NLPSettings.max_iter"):
+        NLPSettings(solver="sqp-rti", max_iter=3)
+    with pytest.raises(ValueError, match="NLPSettings.rti_slack_weight"):
+        NLPSettings(solver="sqp-rti", rti_slack_weight=-1.0)
+
+
+def test_cli_nlp_settings_file_and_solver(tmp_path, capsys):
+    good = tmp_path / "nlp.toml"
+    good.write_text("[nlp]\nsolver = \"ipopt\"\nrti_slack_weight = 1e3\n")
+    out = tmp_path / "run"
+    rc = main(["run", "dlc-low-mu", "--controller", "nlp", "--nlp-settings", str(good), "--nlp-solver",
+               "sqp-rti", "--out", str(out)])
+    assert rc == 0
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["nlp_solver"] == "sqp-rti" and summary["nlp_derivatives"] == "generated"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[nlp]\nmax_iter = 0\n')
+    assert main(["run", "dlc-low-mu", "--controller", "nlp", "--nlp-settings", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "NLPSettings.max_iter" in err and err.count("\n") == 1
+    typo = tmp_path / "typo.toml"
+    typo.write_text('[nlp]\nmax_iters = 10\n')
+    assert main(["run", "dlc-low-mu", "--controller", "nlp", "--nlp-settings", str(typo)]) == 2
+    assert "max_iters" in capsys.readouterr().err
+
+
+def test_optimality_check_scores_plans_against_the_nlp():
+    from scenarios.optimality import OptimalityCheck
+
+    x, obs = obstacle_problem()
+    check = OptimalityCheck(v_ref_mps=20.0)
+    U = np.zeros((T, NU))
+    check.check(x, obs, U)  # straight on at speed into the obstacle: far from optimal
+    check.check(np.full(NX, np.nan), obs, U)  # a bad state is recorded as not checked
+    s, a = check.summary(), check.arrays()
+    assert s["steps"] == 2 and s["solved"] == 1
+    assert a["plan_cost_smooth"][0] > a["nlp_optimum"][0] > 0 and s["gap_median"] > 1.0
+    assert math.isnan(a["nlp_optimum"][1])
