@@ -8,7 +8,9 @@ standard deviations. Timing: medians and p99 of `repeats` calls after warm-up (`
   `cuda-float32` (with CuPy and a GPU; CUDA events, and host wall time);
 * controller steps: `mmppi-<backend>-step`, `mppi-<backend>-step` — one whole `step()` (sampling,
   rollouts of all modes, weights, re-rolls, combination) from a state where all four modes are active,
-  host wall time after the device is synchronised.
+  host wall time after the device is synchronised;
+* NLP solves (`nlp_bench`): IPOPT with generated and with CasADi derivatives, and one SQP-RTI step, cold
+  and warm, with iterations and time per iteration.
 """
 
 from __future__ import annotations
@@ -126,6 +128,52 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
             "parts_median_ms": {k: float(np.median(v)) for k, v in parts.items()}}
 
 
+#: the NLP solver variants `nlp_bench` times: (name, NLPSettings fields)
+NLP_VARIANTS = (("nlp-ipopt-generated", {"solver": "ipopt", "derivatives": "generated"}),
+                ("nlp-ipopt-casadi", {"solver": "ipopt", "derivatives": "casadi"}),
+                ("nlp-sqp-rti", {"solver": "sqp-rti"}))
+
+
+def nlp_bench(horizon: int = 50, repeats: int = 10) -> list[dict[str, Any]]:
+    """One NLP solve of each `NLP_VARIANTS` on the bench problem (`BENCH_OBSTACLES`, 25 m/s), cold (no
+    previous solution) and warm (the previous solution shifted, from the next state of its own plan):
+    medians of `repeats`, iterations, time per iteration; IPOPT's split of a cold solve into function
+    evaluations and the rest (linear algebra and its own work)."""
+    from mmppi.nlp import NLPController, NLPSettings
+    from model.vehicle import NX, State
+
+    x0 = np.zeros(NX)
+    x0[State.VX] = BENCH_SPEED_MPS
+    obstacles = np.array(BENCH_OBSTACLES)
+    rows = []
+    for name, fields in NLP_VARIANTS:
+        ctl = NLPController(NLPSettings(horizon=horizon, max_wall_time_s=float("inf"), **fields),
+                            v_ref_mps=BENCH_SPEED_MPS)
+        for phase in ("cold", "warm"):
+            times, iters, evals, phases = [], [], [], []
+            for _ in range(repeats):
+                ctl.reset()
+                plan = ctl.step(x0, obstacles)
+                if phase == "warm":
+                    plan = ctl.step(plan.x_plan[1].copy(), obstacles)
+                times.append(plan.timings_ms["solve"])
+                st = ctl.solver.stats()
+                iters.append(float(st.get("iter_count", float("nan"))))
+                phases.append([plan.timings_ms.get(k, float("nan")) for k in ("preparation", "feedback")])
+                evals.append(1e3 * sum(v for k, v in st.items() if k.startswith("t_wall_nlp_")))
+            it = float(np.median(iters))
+            row = {"name": f"{name}-{phase}", "samples": 1, "horizon": horizon,
+                   "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
+                   "repeats": repeats, "iterations": it, "ms_per_iteration": float(np.median(times)) / it,
+                   "status": plan.status}
+            if fields["solver"] == "ipopt":
+                row["function_evaluations_ms"] = float(np.median(evals))
+            else:
+                row["preparation_ms"], row["feedback_ms"] = (float(v) for v in np.median(phases, axis=0))
+            rows.append(row)
+    return rows
+
+
 def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int = 2600, horizon: int = 50,
               repeats: int = 30, verbose: bool = True, fast_math: bool = False) -> dict[str, Any]:
     """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}."""
@@ -148,6 +196,11 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                     print(f"{ctl} control step on {backend} ...", flush=True)
                 results.append(controller_bench(ctl, backend, samples, horizon, repeats,
                                                 fast_math=fast_math))
+    if kind in ("all", "nlp"):
+        if verbose:
+            print("NLP solves (ipopt with generated / CasADi derivatives, sqp-rti), cold and warm ...",
+                  flush=True)
+        results += nlp_bench(horizon, max(3, repeats // 3))
     report = {"machine": machine_info(), "results": results}
     if verbose:
         print(format_table(report))
@@ -165,6 +218,13 @@ def format_table(report: dict[str, Any]) -> str:
             note = f"{r['slower_than_c_float32']:.1f}x c-float32"
         if "parts_median_ms" in r:
             note = ", ".join(f"{k} {v:.2f}" for k, v in r["parts_median_ms"].items() if k != "total")
+        if "iterations" in r:
+            note = f"{r['iterations']:.0f} iterations, {r['ms_per_iteration']:.2f} ms each"
+            if "function_evaluations_ms" in r:
+                note += f", function evaluations {r['function_evaluations_ms']:.1f} ms"
+            if "preparation_ms" in r:
+                note += f" (preparation {r['preparation_ms']:.2f}, feedback {r['feedback_ms']:.2f})"
+            note += f"; {r['status']}"
         if "wall_median_ms" in r:
             note += f" host wall {r['wall_median_ms']:.3f} ms"
         lines.append(f"{r['name']:28s} {r['samples']:6d} {r['horizon']:4d} {r['median_ms']:10.3f} "

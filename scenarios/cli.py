@@ -266,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
     p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),
                    help="repeatable; default: c (and cuda when a GPU is present)")
-    p.add_argument("--controller", default="all", choices=("all", "rollout", "mmppi", "mppi"))
+    p.add_argument("--controller", default="all", choices=("all", "rollout", "mmppi", "mppi", "nlp"))
     p.add_argument("--samples", type=int, default=2600)
     p.add_argument("--horizon", type=int, default=50)
     p.add_argument("--repeats", type=int, default=30)

@@ -133,3 +133,13 @@ def test_optimality_check_scores_plans_against_the_nlp():
     assert s["steps"] == 2 and s["solved"] == 1
     assert a["plan_cost_smooth"][0] > a["nlp_optimum"][0] > 0 and s["gap_median"] > 1.0
     assert math.isnan(a["nlp_optimum"][1])
+
+
+def test_nlp_bench_reports_every_variant():
+    from mmppi.bench import NLP_VARIANTS, nlp_bench
+
+    rows = nlp_bench(repeats=1)
+    assert [r["name"] for r in rows] == [f"{n}-{p}" for n, _ in NLP_VARIANTS for p in ("cold", "warm")]
+    for r in rows:
+        assert r["median_ms"] > 0 and r["iterations"] >= 1 and r["ms_per_iteration"] > 0, r
+    assert all("function_evaluations_ms" in r for r in rows if "ipopt" in r["name"])
