@@ -48,6 +48,8 @@ class NLPSettings(ControllerSettings):
     max_iter: iterations per solve; None: 100.
     max_wall_time_s, max_cpu_time_s: time limit of one solve (IPOPT's own limits; fatrop has none: a solve
         that took longer than max_wall_time_s is treated as failed); inf: none.
+    mu_strategy: IPOPT's barrier update, "adaptive" (default) or "monotone" (IPOPT's own default; measured
+        in docs/nlp.md).
     tol, acceptable_tol: convergence tolerances (IPOPT `tol`, `acceptable_tol`; FATROP `tol` only).
     print_level: solver output, 0 quiet (IPOPT 0..12).
     warm_start: start from the previous solution shifted; warm_start_duals: its multipliers too.
@@ -64,6 +66,7 @@ class NLPSettings(ControllerSettings):
     max_iter: int | None = None
     max_wall_time_s: float = 1.0
     max_cpu_time_s: float = math.inf
+    mu_strategy: str = "adaptive"
     tol: float = 1e-6
     acceptable_tol: float = 1e-4
     print_level: int = 0
@@ -78,6 +81,8 @@ class NLPSettings(ControllerSettings):
         bad = self._bad
         if self.solver not in SOLVERS:
             raise bad("solver", f"one of {SOLVERS}")
+        if self.mu_strategy not in ("adaptive", "monotone"):
+            raise bad("mu_strategy", "'adaptive' or 'monotone'")
         if self.derivatives not in DERIVATIVES:
             raise bad("derivatives", f"one of {DERIVATIVES}")
         if self.solver == "fatrop" and self.derivatives != "casadi":

@@ -187,7 +187,7 @@ def make_solver(tr: Transcription, settings: Any) -> Any:
             "max_iter": s.iterations, "tol": s.tol, "acceptable_tol": s.acceptable_tol,
             "max_wall_time": _finite_or_big(s.max_wall_time_s),
             "max_cpu_time": _finite_or_big(s.max_cpu_time_s),
-            "print_level": s.print_level, "sb": "yes",
+            "print_level": s.print_level, "sb": "yes", "mu_strategy": s.mu_strategy,
         }
         if s.warm_start:
             # the shifted previous solution is close to the optimum: start with a small barrier parameter
@@ -196,17 +196,11 @@ def make_solver(tr: Transcription, settings: Any) -> Any:
                          warm_start_mult_bound_push=1e-6, warm_start_slack_bound_push=1e-6)
         return ca.nlpsol("nlp_mpc", "ipopt", nlp, {**common, **derivatives, "ipopt": ipopt})
     if s.solver == "sqp-rti":
-        from codegen.external import compile_external
         from mmppi.nlp_rti import RealTimeIteration
 
-        fns = stage_functions(tr)
-        kernel, table = None, {f.name(): f for f in fns}
-        if s.derivatives == "generated":  # the line search's rollouts on the compiled smooth kernel too
-            import codegen
-
-            table = compile_external(fns, "nlp_stage")
-            kernel = codegen.compile_rollout(tr.step, tr.horizon, backend="c", dtype="float64", threads=1)
-        return RealTimeIteration(tr, table, s.rti_hessian_floor, s.rti_slack_weight, rollout_kernel=kernel)
+        fns = {f.name(): f for f in stage_functions(tr)}
+        return RealTimeIteration(tr, fns, s.rti_hessian_floor, s.rti_slack_weight,
+                                 compiled=s.derivatives == "generated")
     if s.solver == "fatrop":
         fatrop = {"max_iter": s.iterations, "tol": s.tol, "print_level": s.print_level}
         if s.warm_start:

@@ -11,9 +11,13 @@ point w_bar = the previous solution shifted one step with x_bar_0 = the measured
   generalised Gauss-Newton Hessian, always positive definite after the clip); linearise the collision
   constraints; condense the states out (dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0), giving a dense
   QP in the T nu input steps with simple bounds from the rate limits.
-* **Feedback**: solve the dense QP (DAQP, bundled with CasADi), apply U = U_bar + dU. The linearised
+* **Feedback**: solve the dense QP (DAQP, the `daqp` package), apply U = U_bar + dU. The linearised
   collision constraints are soft (a slack s >= 0 per row at cost `slack_weight` s + s^2 / 2, an exact
   penalty): linearised at a guess that runs through an obstacle they can be infeasible.
+
+The stage quantities, the collision constraints and the line search's rollouts are evaluated by this
+project's batched C kernels (`codegen.compile`, `codegen.compile_rollout`; numpy in and out, no CasADi call
+in the loop), or with `compiled=False` by the same functions in CasADi (no compiler needed).
 
 The states of the plan are then the rollout of U from the measured state (no defects carry over), and the
 cost is its smooth cost. A QP that fails, or a non-finite result, is a failed solve: the caller's fallback
@@ -31,6 +35,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+import codegen
 from mmppi.nlp_derivatives import NZ
 from model.vehicle import NU, NX
 
@@ -39,35 +44,40 @@ from model.vehicle import NU, NX
 FAR_CONSTRAINT_M2 = 1e4
 #: step sizes along the QP step tried by the line search (one batched rollout; the guess itself is step 0)
 STEP_SIZES = (1.0, 0.5, 0.25, 0.1)
+#: DAQP's infinity
+QP_INF = 1e30
+#: DAQP exit flags that count as solved (1 optimal, 2 optimal with soft constraints)
+QP_SOLVED = (1, 2)
 
 
 class RealTimeIteration:
     """`nlpsol`-like callable: `rti(x0=w_bar, p=P, lbx=, ubx=, lbg=, ubg=) -> {"x", "f", "lam_x", "lam_g"}`
-    and `rti.stats()` (return_status, success, iter_count = 1, the phase times)."""
+    and `rti.stats()` (return_status, success, iter_count = 1, step_size, the phase times)."""
 
     def __init__(self, tr: Any, fns: dict[str, ca.Function], hessian_floor: float = 1e-6,
-                 slack_weight: float = 1e4, step_limit: float = 0.3, rollout_kernel: Any = None) -> None:
+                 slack_weight: float = 1e4, step_limit: float = 0.3, compiled: bool = True) -> None:
         self.tr, T = tr, tr.horizon
-        self.hessian_floor = hessian_floor
-        self._stage = fns["nlp_stage"].map(T)
-        self._jac = fns["nlp_stage_jac"].map(T)
-        self._hess = fns["nlp_stage_hess"].map(T)
-        self._ks = np.arange(T, dtype=float)[None, :]
+        self.hessian_floor, self.slack_weight, self.step_limit = hessian_floor, slack_weight, step_limit
         self.n_h = tr.n_h
+        backend = "c" if compiled else "casadi"
+        z, k, p = ca.SX.sym("z", NZ), ca.SX.sym("k"), ca.SX.sym("p", tr.n_params)
+        F, c = fns["nlp_stage"](z, k, p)
+        A, grad = fns["nlp_stage_jac"](z, k, p)
+        H = fns["nlp_stage_hess"](z, k, p, 1.0, ca.DM.zeros(NX))  # the cost's Hessian alone
+        stage = ca.Function("nlp_rti_stage", [z, k, p], [F, A, grad, H]).expand()
+        self._stage = codegen.compile(stage, backend, "float64", threads=1)
         if self.n_h:
-            self._collision = fns["nlp_collision"]
-            self._col = fns["nlp_collision"].map(T)
-            self._col_jac = fns["nlp_collision_jac"].map(T)
-        self.slack_weight, self.step_limit = slack_weight, step_limit
-        n, m = T * NU, T * self.n_h
-        qp = {"h": ca.Sparsity.dense(n + (m > 0), n + (m > 0))}
-        if m:
-            qp["a"] = ca.Sparsity.dense(m, n + 1)
-        self.qp = ca.conic("nlp_rti_qp", "daqp", qp, {"error_on_fail": False})
+            x = ca.SX.sym("x", NX)
+            h, Jh = fns["nlp_collision"](x, k, p), fns["nlp_collision_jac"](x, k, p)
+            collision = ca.Function("nlp_rti_collision", [x, k, p], [h, Jh]).expand()
+            self._collision = codegen.compile(collision, backend, "float64", threads=1)
+        self._roll = codegen.compile_rollout(tr.step, T, backend=backend, dtype="float64", threads=1)
+        self._ks = np.arange(T, dtype=float)[:, None]
+        n = T * NU
+        self._M0 = np.zeros((T, NZ, n))  # the input rows of the condensing matrices: dz_k[u] = du_k
+        for i in range(T):
+            self._M0[i, NX + np.arange(NU), i * NU + np.arange(NU)] = 1.0
         self._stats: dict[str, Any] = {}
-        self._rolls: dict[int, ca.Function] = {}
-        self._cols: dict[int, ca.Function] = {}
-        self._ev = rollout_kernel
 
     def stats(self) -> dict[str, Any]:
         return dict(self._stats)
@@ -78,28 +88,28 @@ class RealTimeIteration:
         ev, V = np.linalg.eigh(H)
         return (V * np.maximum(ev, self.hessian_floor)[:, None, :]) @ V.transpose(0, 2, 1)
 
+    def solve_qp(self, H: np.ndarray, g: np.ndarray, A: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray) -> tuple[np.ndarray, bool, str, int]:
+        """min 0.5 v'Hv + g'v s.t. lo[:n] <= v <= hi[:n], lo[n:] <= A v <= hi[n:] (DAQP):
+        (v, solved, status, iterations)."""
+        import daqp
+
+        v, _, flag, info = daqp.solve(H, g, A, np.minimum(hi, QP_INF), np.maximum(lo, -QP_INF))
+        return np.asarray(v), flag in QP_SOLVED, f"DAQP exit flag {flag}", int(info.get("iterations", -1))
+
     def merit(self, x: np.ndarray, U: np.ndarray, dU: np.ndarray, steps: np.ndarray, lo: np.ndarray,
               hi: np.ndarray, pv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Inputs (n, T, nu) = clip(U + steps_i dU), their states (n, T+1, nx), smooth costs (n,) and merit
-        = cost + slack_weight x the largest collision violation [m^2] (n,), rolled out from x in one
-        batched call (the compiled smooth rollout kernel, else CasADi's)."""
+        = cost + slack_weight x the largest collision violation [m^2] (n,), in one batched rollout."""
         T, n = self.tr.horizon, steps.size
-        if self._ev is not None:
-            res = self._ev(x, U[None], (steps[None, None, :] * dU[:, :, None]), np.zeros(n, np.int32),
-                           pv[None], lo, hi, want_u=True, want_traj=True)
-            Us, X, cost = res.u_used.transpose(2, 0, 1), res.traj.transpose(2, 0, 1), np.asarray(res.cost)
-        else:
-            Us = np.clip(U[None] + steps[:, None, None] * dU[None], lo, hi)
-            if n not in self._rolls:
-                self._rolls[n] = self.tr.rollout.map(n)
-            Xc, cost = self._rolls[n](x, np.hstack(list(Us.transpose(0, 2, 1))), pv)
-            X, cost = np.asarray(Xc).reshape(NX, n, T + 1).transpose(1, 2, 0), np.asarray(cost).ravel()
+        res = self._roll(x, U[None], steps[None, None, :] * dU[:, :, None], np.zeros(n, np.int32), pv[None],
+                         lo, hi, want_u=True, want_traj=True)
+        Us, X, cost = res.u_used.transpose(2, 0, 1), res.traj.transpose(2, 0, 1), np.asarray(res.cost)
         merit = cost.copy()
         if self.n_h:
-            if n not in self._cols:
-                self._cols[n] = self._collision.map(n * T)
-            h = np.asarray(self._cols[n](X[:, 1:].reshape(n * T, NX).T, np.tile(self._ks, n), pv))
-            merit += self.slack_weight * np.maximum(0.0, -h.reshape(self.n_h, n, T)).max(axis=(0, 2))
+            h, _ = self._collision(X[:, 1:].reshape(n * T, NX), np.tile(self._ks, (n, 1)),
+                                   np.broadcast_to(pv, (n * T, pv.size)))
+            merit += self.slack_weight * np.maximum(0.0, -h.reshape(n, T * self.n_h)).max(axis=1)
         return Us, X, cost, merit
 
     def _line_search(self, x: np.ndarray, pv: np.ndarray, U: np.ndarray, dU: np.ndarray, lo: np.ndarray,
@@ -119,65 +129,55 @@ class RealTimeIteration:
         P = np.asarray(p, dtype=float).ravel()
         x_meas, pv = P[:NX], P[NX:]
         X[0] = x_meas
-        Z = np.concatenate([X[:-1], U], axis=1).T  # (nz, T)
-        F, _ = self._stage(Z, self._ks, pv)
-        AB, grad = self._jac(Z, self._ks, pv)
-        Hs = self._hess(Z, self._ks, pv, 1.0, np.zeros((NX, T)))
-        F, AB, grad = np.asarray(F), np.asarray(AB), np.asarray(grad)
-        AB = AB.reshape(NX, T, NZ).transpose(1, 0, 2)  # (T, nx, nz)
-        H = self._convex(np.asarray(Hs).reshape(NZ, T, NZ).transpose(1, 0, 2))
-        defect = F.T - X[1:]  # (T, nx): the guess's multiple-shooting gaps
-        # condensing: dz_k = M_k dU + m_k, M_k = [S_k; E_k], dx_{k+1} = A_k dx_k + B_k du_k + d_k
+        Z = np.concatenate([X[:-1], U], axis=1)  # (T, nz)
+        pT = np.broadcast_to(pv, (T, pv.size))
+        F, AB, grad, Hs = self._stage(Z, self._ks, pT)
+        H = self._convex(Hs)
+        defect = F - X[1:]  # (T, nx): the guess's multiple-shooting gaps
+        # condensing: dz_k = M_k dU + m_k, M_k = [S_k; E_k], dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0
         n = T * NU
-        M = np.zeros((T, NZ, n))
-        m = np.zeros((T, NZ))
-        S, s = np.zeros((NX, n)), np.zeros(NX)
-        S_next = np.zeros((T, NX, n))
-        s_next = np.zeros((T, NX))
+        M, m = self._M0.copy(), np.zeros((T, NZ))
+        S_next, s_next = np.empty((T, NX, n)), np.empty((T, NX))
         for k in range(T):
-            M[k, :NX], m[k, :NX] = S, s
-            M[k, NX + np.arange(NU), k * NU + np.arange(NU)] = 1.0
-            S = AB[k] @ M[k]
-            s = AB[k] @ m[k] + defect[k]
-            S_next[k], s_next[k] = S, s
+            S_next[k] = AB[k] @ M[k]
+            s_next[k] = AB[k] @ m[k] + defect[k]
+            if k + 1 < T:
+                M[k + 1, :NX], m[k + 1, :NX] = S_next[k], s_next[k]
         # stage by stage (T small products): one (n x T nz) product is large enough for OpenBLAS to start
         # its threads, which then fight the rollout kernel's OpenMP threads for the cores (4x slower)
-        Hc = (M.transpose(0, 2, 1) @ (H @ M)).sum(axis=0)
-        gc = (M.transpose(0, 2, 1) @ ((H @ m[:, :, None])[:, :, 0] + grad.T)[:, :, None]).sum(axis=0)[:, 0]
+        Mt = M.transpose(0, 2, 1)
+        Hc = (Mt @ (H @ M)).sum(axis=0)
+        gc = (Mt @ ((H @ m[:, :, None])[:, :, 0] + grad)[:, :, None]).sum(axis=0)[:, 0]
         Uf = U.ravel()
         iu = tr.iu.ravel()
         # the input bounds, and a trust region of step_limit x the rate limits around the guess
         box = self.step_limit * np.maximum(np.abs(lbx[iu]), np.abs(ubx[iu]))
         lbu, ubu = np.maximum(lbx[iu] - Uf, -box), np.minimum(ubx[iu] - Uf, box)
-        args: dict[str, Any] = {"h": 0.5 * (Hc + Hc.T), "g": gc, "lbx": lbu, "ubx": ubu}
-        if self.n_h:  # soft: A dU + s >= -h_lin, one slack s >= 0 for all rows at cost slack_weight s + s^2/2
-            mh = T * self.n_h
-            h = np.asarray(self._col(X[1:].T, self._ks, pv)).T  # (T, n_h): h_k(x_bar_{k+1})
-            Jh = np.asarray(self._col_jac(X[1:].T, self._ks, pv)).reshape(self.n_h, T, NX).transpose(1, 0, 2)
-            A = (Jh @ S_next).reshape(T * self.n_h, n)
-            lin = (h + np.einsum("kij,kj->ki", Jh, s_next)).ravel()
-            far = h.ravel() > FAR_CONSTRAINT_M2
-            A[far] = 0.0
-            lba = np.where(far, -np.inf, -lin)
+        Hq, gq = 0.5 * (Hc + Hc.T), gc
+        A, lo, hi = np.zeros((0, n)), lbu, ubu
+        if self.n_h:  # soft: Jh dx + s >= -h, one slack s >= 0 for all rows at cost slack_weight s + s^2 / 2
+            h, Jh = self._collision(X[1:], self._ks, pT)  # (T, n_h), (T, n_h, nx) at x_bar_{k+1}
+            near = (h < FAR_CONSTRAINT_M2).ravel()
+            rows = (Jh @ S_next).reshape(T * self.n_h, n)[near]
+            lin = (h + np.einsum("kij,kj->ki", Jh, s_next)).ravel()[near]
             Hq = np.zeros((n + 1, n + 1))
-            Hq[:n, :n] = args["h"]
-            Hq[n, n] = 1.0
-            args = {"h": Hq, "g": np.r_[gc, self.slack_weight], "lbx": np.r_[lbu, 0.0],
-                    "ubx": np.r_[ubu, np.inf], "a": np.hstack([A, (~far)[:, None].astype(float)]),
-                    "lba": lba, "uba": np.full(mh, np.inf)}
+            Hq[:n, :n], Hq[n, n] = 0.5 * (Hc + Hc.T), 1.0
+            gq = np.r_[gc, self.slack_weight]
+            A = np.hstack([rows, np.ones((rows.shape[0], 1))])
+            lo = np.r_[lbu, 0.0, -lin]
+            hi = np.r_[ubu, np.inf, np.full(lin.size, np.inf)]
         t1 = time.perf_counter()
-        res = self.qp(**args)
-        qs = self.qp.stats()
-        dU = np.asarray(res["x"]).ravel()[:n]
+        v, solved, qp_status, qp_iterations = self.solve_qp(Hq, gq, A, lo, hi)
+        dU = v[:n]
         U_new, X_new, cost, alpha = self._line_search(x_meas, pv, U, dU.reshape(T, NU), lbx[iu], ubx[iu])
-        ok = bool(qs.get("success")) and np.all(np.isfinite(X_new)) and np.isfinite(cost)
-        status = f"RTI step (alpha {alpha:g})" if ok else f"QP failed: {qs.get('return_status', 'unknown')}"
-        t3 = time.perf_counter()
+        ok = solved and bool(np.all(np.isfinite(X_new))) and np.isfinite(cost)
+        status = f"RTI step (alpha {alpha:g})" if ok else f"QP failed: {qp_status}"
+        t2 = time.perf_counter()
         self._stats = {"return_status": status, "success": ok, "iter_count": 1, "step_size": alpha,
-                       "qp_iterations": qs.get("iter_count"),
-                       "t_preparation_ms": 1e3 * (t1 - t0), "t_feedback_ms": 1e3 * (t3 - t1)}
+                       "qp_iterations": qp_iterations,
+                       "t_preparation_ms": 1e3 * (t1 - t0), "t_feedback_ms": 1e3 * (t2 - t1)}
         w = tr.pack(X_new, U_new)
         return {"x": w, "f": cost, "lam_x": np.zeros(tr.n_w), "lam_g": np.zeros(tr.n_g)}
 
 
-__all__ = ["FAR_CONSTRAINT_M2", "RealTimeIteration"]
+__all__ = ["FAR_CONSTRAINT_M2", "RealTimeIteration", "STEP_SIZES"]

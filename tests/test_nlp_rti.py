@@ -24,7 +24,7 @@ def rti():
     return NLPController(NLPSettings(solver="sqp-rti"), v_ref_mps=20.0)
 
 
-def test_qp_gradient_is_the_cost_gradient(rti):
+def test_qp_gradient_is_the_cost_gradient(rti, monkeypatch):
     """The condensed QP's linear term is the gradient of the rollout cost w.r.t. the inputs."""
     x, obs = obstacle_problem()
     solver, tr = rti.solver, rti.problem
@@ -32,21 +32,14 @@ def test_qp_gradient_is_the_cost_gradient(rti):
     U = np.random.default_rng(1).normal(size=(T, NU)) * [0.05, 1.0]
     X, c0 = tr.roll(x, U, p)
     captured = {}
-    qp = solver.qp
+    solve_qp = solver.solve_qp
 
-    class Spy:
-        def __call__(self, **args):
-            captured.update(args)
-            return qp(**args)
+    def spy(H, g, A, lo, hi):
+        captured.update(H=H, g=g)
+        return solve_qp(H, g, A, lo, hi)
 
-        def stats(self):
-            return qp.stats()
-
-    solver.qp = Spy()
-    try:
-        solver(x0=tr.pack(X, U), p=np.r_[x, p], lbx=rti.lbw, ubx=rti.ubw, lbg=tr.lbg, ubg=tr.ubg)
-    finally:
-        solver.qp = qp
+    monkeypatch.setattr(solver, "solve_qp", spy)
+    solver(x0=tr.pack(X, U), p=np.r_[x, p], lbx=rti.lbw, ubx=rti.ubw, lbg=tr.lbg, ubg=tr.ubg)
     g = captured["g"][:T * NU]
     d = np.random.default_rng(2).normal(size=T * NU) * np.tile([1e-6, 1e-5], T)
     _, c1 = tr.roll(x, U + d.reshape(T, NU), p)
@@ -70,26 +63,30 @@ def test_iterated_rti_converges_to_the_ipopt_optimum(rti):
     assert np.all(plan.u_plan >= rti.u_lo - 1e-12) and np.all(plan.u_plan <= rti.u_hi + 1e-12)
 
 
-def test_failed_qp_falls_back_to_the_shifted_plan(rti):
+def test_failed_qp_falls_back_to_the_shifted_plan(rti, monkeypatch):
     x, obs = obstacle_problem()
     rti.reset()
     first = rti.step(x, obs)
-    qp = rti.solver.qp
+    solve_qp = rti.solver.solve_qp
 
-    class Failing:  # a QP solver that reports an infeasible problem
-        def __call__(self, **args):
-            return qp(**args)
+    def failing(*args):  # a QP solver that reports an infeasible problem
+        v, _, _, it = solve_qp(*args)
+        return v, False, "DAQP exit flag -1", it
 
-        def stats(self):
-            return {**qp.stats(), "success": False, "return_status": "infeasible"}
-
-    rti.solver.qp = Failing()
-    try:
-        plan = rti.step(first.x_plan[1], obs)
-    finally:
-        rti.solver.qp = qp
-    assert plan.fallback and plan.status == "QP failed: infeasible", plan.status
+    monkeypatch.setattr(rti.solver, "solve_qp", failing)
+    plan = rti.step(first.x_plan[1], obs)
+    assert plan.fallback and plan.status == "QP failed: DAQP exit flag -1", plan.status
     assert np.allclose(plan.u_plan[:-1], first.u_plan[1:])
+
+
+def test_rti_without_a_compiler_matches_the_compiled_one():
+    """derivatives="casadi": the same iteration evaluated by CasADi (no compiler), the same plan."""
+    x, obs = obstacle_problem()
+    plans = [NLPController(NLPSettings(solver="sqp-rti", derivatives=d), v_ref_mps=20.0).step(x, obs)
+             for d in ("generated", "casadi")]
+    assert not plans[0].fallback and not plans[1].fallback
+    assert abs(plans[0].cost - plans[1].cost) < 1e-6 * abs(plans[1].cost)
+    assert np.abs(plans[0].u_plan - plans[1].u_plan).max() < 1e-6
 
 
 def test_rti_settings_are_checked():

@@ -175,8 +175,8 @@ def main() -> int:
         f"--soak-s {args.soak_s:g}` "
         f"at commit {commit} on {cpu} ({platform.platform()}), {time.strftime('%Y-%m-%d')}, in "
         f"{(time.perf_counter() - t0) / 60:.0f} min"
-        + (" (`--reuse-campaign`: the fault campaign's runs taken from an earlier invocation on the same "
-           "tree)" if args.reuse_campaign else "") + ".", "",
+        + (" (with `--reuse-campaign`: the fault campaign's runs were taken from an earlier invocation, "
+           "see each run's summary.json)" if args.reuse_campaign else "") + ".", "",
         "## Bad inputs (each kept as a test: tests/test_scenario_files.py, tests/test_reliability.py)", "",
         "| input | result | message (F = the file's path) |", "|---|---|---|",
         *[f"| {what} | {result} | {message.replace('|', '/')} |" for what, result, message in inputs], "",
