@@ -134,21 +134,28 @@ NLP_VARIANTS = (("nlp-ipopt-generated", {"solver": "ipopt", "derivatives": "gene
                 ("nlp-sqp-rti", {"solver": "sqp-rti"}))
 
 
+#: (speed [m/s], obstacles) of the NLP bench: one obstacle 2 s ahead, 0.2 m right of the lane centre (the
+#: BENCH_OBSTACLES situation, an obstacle exactly on the centre line, is symmetric: a local solver there
+#: has no lateral gradient and IPOPT does not converge in 1000 iterations, docs/nlp.md)
+NLP_BENCH_PROBLEM = (20.0, ((40.0, -0.2, 0.0, 0.0, 0.7),))
+
+
 def nlp_bench(horizon: int = 50, repeats: int = 10) -> list[dict[str, Any]]:
-    """One NLP solve of each `NLP_VARIANTS` on the bench problem (`BENCH_OBSTACLES`, 25 m/s), cold (no
-    previous solution) and warm (the previous solution shifted, from the next state of its own plan):
+    """One NLP solve of each `NLP_VARIANTS` on `NLP_BENCH_PROBLEM`, cold (no previous solution) and warm
+    (the previous solution shifted, from the next state of its own plan):
     medians of `repeats`, iterations, time per iteration; IPOPT's split of a cold solve into function
     evaluations and the rest (linear algebra and its own work)."""
     from mmppi.nlp import NLPController, NLPSettings
     from model.vehicle import NX, State
 
+    speed, obstacles = NLP_BENCH_PROBLEM
     x0 = np.zeros(NX)
-    x0[State.VX] = BENCH_SPEED_MPS
-    obstacles = np.array(BENCH_OBSTACLES)
+    x0[State.VX] = speed
+    obstacles = np.array(obstacles)
     rows = []
     for name, fields in NLP_VARIANTS:
         ctl = NLPController(NLPSettings(horizon=horizon, max_wall_time_s=float("inf"), **fields),
-                            v_ref_mps=BENCH_SPEED_MPS)
+                            v_ref_mps=speed)
         for phase in ("cold", "warm"):
             times, iters, evals, phases = [], [], [], []
             for _ in range(repeats):

@@ -27,8 +27,10 @@ def smooth_ev():
 
 @pytest.fixture(scope="module")
 def ctl():
-    # these tests check the solution, not the speed: no wall-time limit (a loaded CI machine hit 1 s)
-    return NLPController(NLPSettings(max_wall_time_s=math.inf), v_ref_mps=20.0)
+    # these tests check the solution, not the speed: no wall-time limit (a loaded CI machine hit 1 s); the
+    # monotone barrier converges tighter here (final constraint violation ~1e-14 against 1e-8 with adaptive),
+    # which the 1e-9 trajectory checks below need
+    return NLPController(NLPSettings(max_wall_time_s=math.inf, mu_strategy="monotone"), v_ref_mps=20.0)
 
 
 def rollout(ev, x0, U, p):

@@ -60,12 +60,15 @@ def test_penalty_only_problem_has_no_collision_functions():
 
 
 def test_generated_and_casadi_derivatives_give_the_same_solution():
+    # monotone barrier: IPOPT's adaptive update amplifies the 1e-15 differences of the two derivative sources
+    # into different iterates (docs/nlp.md); the monotone one follows the same path to the same optimum
     x0 = np.zeros(NX)
     x0[State.VX] = 20.0
     obs = np.array([[40.0, -0.2, 0.0, 0.0, 0.7]])
     plans = {}
     for d in ("generated", "casadi"):
-        ctl = NLPController(NLPSettings(max_wall_time_s=math.inf, derivatives=d), v_ref_mps=20.0)
+        ctl = NLPController(NLPSettings(max_wall_time_s=math.inf, derivatives=d, mu_strategy="monotone"),
+                            v_ref_mps=20.0)
         plans[d] = ctl.step(x0, obs, shift=False)
         assert not plans[d].fallback, plans[d].status
     a, b = plans["generated"], plans["casadi"]
