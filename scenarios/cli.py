@@ -153,6 +153,32 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from scenarios.sweep import SweepSpec, parse_values, run_sweep
+
+    spec = SweepSpec(scenarios=tuple(args.scenario or ()), ttc_s=parse_values(args.ttc, "ttc"),
+                     mu=parse_values(args.mu, "mu"), speed_mps=parse_values(args.speed, "speed"),
+                     seeds=args.seeds, first_seed=args.first_seed,
+                     controllers=tuple(_controllers(args.controllers)), backend=args.backend,
+                     plant=args.plant, samples=args.samples, actuation=args.actuation)
+    spec.check()  # every name and value before the output directory or a cluster is touched
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be >= 1")
+    try:
+        run_sweep(spec, _output_dir(args.out), scheduler=args.scheduler, workers=args.workers)
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+def _cmd_plot_sweep(args: argparse.Namespace) -> int:
+    from scenarios.sweep_figures import plot_sweep
+
+    for path in plot_sweep(Path(args.directory), args.x, args.y, args.a, args.b):
+        print(f"wrote {path}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from mmppi.bench import run_bench
 
@@ -262,6 +288,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     _add_nlp_options(p)
     p.set_defaults(func=_cmd_campaign)
+
+    p = sub.add_parser("sweep", help="closed loops over a grid (scenario x TTC x mu x speed x seeds x "
+                                     "controllers) on Dask -> runs.parquet, runs.csv; resumes")
+    p.add_argument("--scenario", action="append", help="repeatable: a built-in scenario or a TOML file")
+    p.add_argument("--ttc", help="reveal TTCs [s]: start:stop:step (stop included) or a,b,c "
+                                 "(default: the scenario's)")
+    p.add_argument("--mu", help="road friction values, as --ttc (default: the scenario's)")
+    p.add_argument("--speed", help="initial and reference speeds [m/s], as --ttc (default: the scenario's)")
+    p.add_argument("--seeds", type=int, default=1, help="seeds per cell (default: %(default)s)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--controllers", default="mmppi,mppi")
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
+    p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"))
+    p.add_argument("--samples", type=int, default=2600)
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing Dask scheduler (default: a LocalCluster, one worker per core)")
+    p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")
+    p.add_argument("--out", default="results/sweep")
+    from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
+
+    p.add_argument("--actuation", default=DEFAULT_ACTUATION, choices=ACTUATIONS)
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("plot-sweep", help="success-rate, difference and clearance maps of a sweep")
+    p.add_argument("directory", help="the sweep's --out directory")
+    p.add_argument("--x", help="axis: ttc, mu, speed or seed (default: the two with most values)")
+    p.add_argument("--y")
+    p.add_argument("--a", default="mmppi", help="difference map: this controller ...")
+    p.add_argument("--b", default="mppi", help="... minus this one")
+    p.set_defaults(func=_cmd_plot_sweep)
 
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
     p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),

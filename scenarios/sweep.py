@@ -1,0 +1,299 @@
+"""Parameter sweeps: closed loops over scenario x TTC x friction x speed x seeds x controllers, on Dask.
+
+`SweepSpec` is the grid; every name and value is checked (`SweepSpec.check`) before anything runs. Each cell
+(one closed loop) is a Dask task: by default on a `distributed.LocalCluster` with one single-threaded worker
+process per core (OpenMP threads = 1 in each), or on an existing cluster (`scheduler="tcp://HOST:PORT"`,
+workers with `pip install mmppi`). A worker builds its kernels in its own build cache (`codegen.build`:
+per machine, locked, verified), so workers need no shared file system; results come back to the client,
+which writes them.
+
+Output directory:
+
+* `cells/<cell id>.json` -- one finished cell: its axis values, the flattened metrics, where and with
+  what it ran. Written atomically by the client as each cell finishes; a rerun of the same sweep skips the
+  cells that have one (resume after a crash or Ctrl-C).
+* `runs.parquet` (pyarrow) and `runs.csv` -- the tidy table: one row per finished cell, rewritten at the
+  end of every sweep from all cell files.
+* `sweep.json` -- the spec of the last sweep.
+
+`mmppi plot-sweep DIR` (`scenarios.sweep_figures`) draws the success maps from the table.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from scenarios import catalog
+from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
+from scenarios.runner import write_json_atomic
+
+#: the grid's axes, in the order of a cell id
+AXES = ("scenario", "ttc_s", "mu", "speed_mps", "seed", "controller")
+PLANTS = ("double-track", "commonroad-std")
+#: the largest grid a sweep accepts (a typo in a range must not queue a million runs)
+MAX_CELLS = 100_000
+
+
+def parse_values(text: str | None, name: str) -> tuple[float, ...]:
+    """`"1.4:2.2:0.1"` (start:stop:step, stop included) or `"0.3,0.5,0.8"` as floats; None: ()."""
+    if text is None or not str(text).strip():
+        return ()
+    text = str(text).strip()
+    try:
+        if ":" in text:
+            parts = [float(v) for v in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            start, stop, step = parts
+            if not (step > 0 and stop >= start and all(math.isfinite(v) for v in parts)):
+                raise ValueError
+            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            values = tuple(round(start + i * step, 10) for i in range(n))
+        else:
+            values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--{name} {text!r}: expected start:stop:step (stop >= start, step > 0) or a "
+                         "comma-separated list of numbers") from None
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"--{name} {text!r}: values must be finite")
+    return values
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """The grid. Empty `ttc_s`, `mu`, `speed_mps`: the scenario's own value (one cell on that axis)."""
+
+    scenarios: tuple[str, ...]
+    ttc_s: tuple[float, ...] = ()
+    mu: tuple[float, ...] = ()
+    speed_mps: tuple[float, ...] = ()
+    seeds: int = 1
+    first_seed: int = 0
+    controllers: tuple[str, ...] = ("mmppi", "mppi")
+    backend: str = "c"
+    plant: str = "double-track"
+    samples: int = 2600
+    actuation: str = DEFAULT_ACTUATION
+
+    def check(self) -> None:
+        """Every name and value, before anything runs (ValueError naming the bad one)."""
+        from mmppi.settings import BACKENDS
+        from scenarios.closed_loop import CONTROLLERS
+
+        if not self.scenarios:
+            raise ValueError("a sweep needs at least one --scenario")
+        bad = [c for c in self.controllers if c not in CONTROLLERS]
+        if bad or not self.controllers:
+            raise ValueError(f"unknown controller(s) {bad or list(self.controllers)}; choose from "
+                             f"{', '.join(CONTROLLERS)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"--backend {self.backend!r}: choose from {', '.join(BACKENDS)}")
+        if self.plant not in PLANTS:
+            raise ValueError(f"--plant {self.plant!r}: choose from {', '.join(PLANTS)}")
+        if self.actuation not in ACTUATIONS:
+            raise ValueError(f"--actuation {self.actuation!r}: choose from {', '.join(ACTUATIONS)}")
+        for name in ("seeds", "samples"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"--{name} {getattr(self, name)!r}: must be an integer >= 1")
+        if self.first_seed < 0:
+            raise ValueError(f"--first-seed {self.first_seed}: must be >= 0")
+        n = self.n_cells
+        if n > MAX_CELLS:
+            raise ValueError(f"the grid has {n} cells (limit {MAX_CELLS}); use fewer values")
+        for name in self.scenarios:
+            base = catalog.load(name)  # an unknown name or a bad file fails here
+            for ttc, mu, speed in itertools.product(self.ttc_s or (None,), self.mu or (None,),
+                                                    self.speed_mps or (None,)):
+                if ttc is not None and base.reveal != "ttc":
+                    raise ValueError(f"--ttc: scenario {name!r} reveals its obstacles by "
+                                     f"{base.reveal!r}, not by TTC")
+                base.with_overrides(mu, ttc, speed)  # ranges checked by the scenario itself
+
+    @property
+    def n_cells(self) -> int:
+        return (len(self.scenarios) * max(1, len(self.ttc_s)) * max(1, len(self.mu))
+                * max(1, len(self.speed_mps)) * self.seeds * len(self.controllers))
+
+    def cells(self) -> list[dict[str, Any]]:
+        """Every cell: the axis values (None: the scenario's own) and a stable id."""
+        out = []
+        for scen, ttc, mu, speed, seed, ctl in itertools.product(
+                self.scenarios, self.ttc_s or (None,), self.mu or (None,), self.speed_mps or (None,),
+                range(self.first_seed, self.first_seed + self.seeds), self.controllers):
+            cell = {"scenario": scen, "ttc_s": ttc, "mu": mu, "speed_mps": speed, "seed": seed,
+                    "controller": ctl}
+            cell["cell_id"] = cell_id(cell, self)
+            out.append(cell)
+        return out
+
+
+def cell_id(cell: dict[str, Any], spec: SweepSpec) -> str:
+    """A short stable hash of the cell's axis values and of what else decides its result."""
+    key = json.dumps([cell[a] for a in AXES] + [spec.backend, spec.plant, spec.samples, spec.actuation])
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def run_cell(cell: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
+    """One closed loop (runs in a worker); its row of the tidy table."""
+    from scenarios.closed_loop import run_closed_loop
+
+    t0 = time.time()
+    scenario = catalog.load(cell["scenario"]).with_overrides(cell["mu"], cell["ttc_s"], cell["speed_mps"])
+    s = run_closed_loop(scenario, cell["controller"], spec.backend, cell["seed"], spec.samples, spec.plant,
+                        actuation=spec.actuation).summary
+    return {**cell, **flatten_summary(s), **_host(), "started_utc": _utc(t0), "wall_s": time.time() - t0}
+
+
+def flatten_summary(s: dict[str, Any]) -> dict[str, Any]:
+    """The summary metrics as flat columns (the axes as they ran: the scenario's own where not swept)."""
+    from mmppi.modes import MODES
+
+    row = {"mu_used": s["mu"], "ttc_used_s": s["ttc_s"], "speed_used_mps": s["initial_speed_mps"]}
+    for key in ("success", "valid", "collision", "off_road", "loss_of_control", "stopped",
+                "stopped_before_first_obstacle", "end", "min_clearance_m", "max_abs_sideslip_deg",
+                "max_abs_yaw_rate_radps", "max_lateral_accel_mps2", "final_speed_mps",
+                "speed_at_first_obstacle_mps", "fallback_steps", "modes_active_steps", "sim_time_s",
+                "nlp_solver", "version"):
+        row[key] = s.get(key)
+    for key in ("mean", "p99", "max"):
+        row[f"solve_{key}_ms"] = s["solve_ms"][key]
+    for m in MODES:
+        row[f"mode_share_max_{m}"] = s.get("mode_share_max", {}).get(m)
+    return row
+
+
+def _host() -> dict[str, Any]:
+    from mmppi.bench import gpu_name
+
+    return {"host": platform.node(), "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(), "gpu": gpu_name(), "omp_threads": os.environ.get("OMP_NUM_THREADS"),
+            "python": platform.python_version()}
+
+
+def _utc(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=10)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def done_cells(out_dir: Path) -> dict[str, dict[str, Any]]:
+    """The finished cells in `out_dir/cells` by id (unreadable files are ignored: their cell reruns)."""
+    rows = {}
+    for path in sorted((out_dir / "cells").glob("*.json")):
+        try:
+            row = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        rows[row.get("cell_id", path.stem)] = row
+    return rows
+
+
+def write_table(out_dir: Path) -> Path:
+    """`runs.parquet` and `runs.csv` from every finished cell; the parquet path."""
+    import pandas as pd
+
+    rows = list(done_cells(out_dir).values())
+    df = pd.DataFrame(rows)
+    parquet = out_dir / "runs.parquet"
+    tmp = parquet.with_suffix(".parquet.tmp")
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, parquet)
+    csv_tmp = out_dir / "runs.csv.tmp"
+    df.to_csv(csv_tmp, index=False)
+    os.replace(csv_tmp, out_dir / "runs.csv")
+    return parquet
+
+
+def _bar(k: int, n: int, t0: float, width: int = 30) -> str:
+    elapsed = time.perf_counter() - t0
+    eta = elapsed / k * (n - k) if k else float("nan")
+    filled = int(width * k / n) if n else width
+    return f"[{'#' * filled}{'.' * (width - filled)}] {k}/{n}  elapsed {elapsed:.0f} s  ETA {eta:.0f} s"
+
+
+def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, workers: int | None = None,
+              progress: bool = True) -> Path:
+    """Run the cells of `spec` not yet in `out_dir` on Dask; write the table; return its path.
+
+    Ctrl-C cancels what is queued; the cells finished so far are kept and a rerun resumes.
+    """
+    spec.check()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "cells").mkdir(exist_ok=True)
+    write_json_atomic(out_dir / "sweep.json", asdict(spec))
+    done = done_cells(out_dir)
+    cells = spec.cells()
+    todo = [c for c in cells if c["cell_id"] not in done]
+    say = print if progress else (lambda *a, **k: None)
+    say(f"sweep: {len(cells)} cells, {len(cells) - len(todo)} already done in {out_dir}, {len(todo)} to run")
+    commit = git_commit()
+    if todo:
+        _run_on_dask(todo, spec, out_dir, scheduler, workers, commit, say)
+    path = write_table(out_dir)
+    say(f"wrote {path} and {out_dir / 'runs.csv'} ({len(done_cells(out_dir))} rows)")
+    return path
+
+
+def _run_on_dask(todo: list[dict[str, Any]], spec: SweepSpec, out_dir: Path, scheduler: str | None,
+                 workers: int | None, commit: str | None, say: Any) -> None:
+    import dask
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        # one single-threaded worker process per core; OpenMP and BLAS threads 1 in each
+        n = workers or os.cpu_count() or 1
+        env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": env,
+                              "distributed.worker.daemon": False}):
+            cluster = LocalCluster(n_workers=min(n, len(todo)), threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    t0 = time.perf_counter()
+    finished = 0
+    futures = [client.submit(run_cell, cell, spec, key=f"cell-{cell['cell_id']}", pure=False)
+               for cell in todo]
+    try:
+        for future in as_completed(futures):
+            row = future.result()
+            row["commit"] = commit
+            write_json_atomic(out_dir / "cells" / f"{row['cell_id']}.json", row)
+            finished += 1
+            clear = row["min_clearance_m"]
+            say(f"{_bar(finished, len(todo), t0)}  {row['scenario']} {row['controller']} "
+                f"ttc {row['ttc_used_s']} mu {row['mu_used']} seed {row['seed']}: "
+                f"{'success' if row['success'] else 'FAIL'} "
+                f"({row['end']}, clearance {'n/a' if clear is None else f'{clear:.2f} m'})", flush=True)
+    except KeyboardInterrupt:
+        say(f"\ninterrupted: {finished} of {len(todo)} cells finished and kept; rerun the same command to "
+            "resume", file=sys.stderr)
+        client.cancel(futures)
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+__all__ = ["AXES", "SweepSpec", "cell_id", "done_cells", "flatten_summary", "parse_values", "run_cell",
+           "run_sweep", "write_table"]
