@@ -67,7 +67,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
                   actuation=args.actuation, settings=settings if args.controller == "nlp" else None)
+    if args.animate:
+        from scenarios.animate import animate_run
+
+        for path in animate_run(out):
+            print(f"  wrote {path}")
     return 0 if res.summary["success"] or not args.strict else 1
+
+
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from scenarios.animate import animate_run
+
+    for path in animate_run(Path(args.run_dir), args.scenario, args.fps, args.every):
+        print(f"wrote {path}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from scenarios.report import write_report
+
+    print(f"wrote {write_report(Path(args.directory))}")
+    return 0
 
 
 def _controllers(text: str) -> list[str]:
@@ -255,7 +275,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mmppi; mppi (the paper's baseline); mppi-zero (baseline + zero-noise sample); "
                         "mmppi-reroll (the nominal-reroll combination); nlp (default: %(default)s)")
     p.add_argument("--strict", action="store_true", help="exit 1 when the run does not succeed")
+    p.add_argument("--animate", action="store_true", help="also write animation.gif (and .mp4 with ffmpeg)")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("animate", help="animation of a run: animation.gif (and .mp4 where ffmpeg exists)")
+    p.add_argument("run_dir", help="a run's folder (summary.json, trace.npz)")
+    p.add_argument("--scenario", help="the scenario file the run used, if it was not a built-in one")
+    p.add_argument("--fps", type=float, default=10.0, help="frames per second (default: %(default)s)")
+    p.add_argument("--every", type=int, default=1, help="every n-th control step (default: %(default)s)")
+    p.set_defaults(func=_cmd_animate)
+
+    p = sub.add_parser("report", help="a static HTML page of a results folder: report.html")
+    p.add_argument("directory")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("compare", help="several controllers on one scenario, side by side")
     _add_run_options(p)

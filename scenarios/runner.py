@@ -65,6 +65,19 @@ def write_text_atomic(path: Path, text: str) -> Path:
     return path
 
 
+def padded_rollouts(result: RunResult) -> dict[str, np.ndarray]:
+    """The sampled rollouts kept per step as fixed-size arrays for trace.npz: `rollouts_xy` (steps, n, T+1,
+    2) NaN-padded and `rollout_modes` (steps, n) with -1 for padding (n the most kept in one step)."""
+    steps = len(result.rollouts_xy)
+    n = max((len(r) for r in result.rollouts_xy), default=0)
+    points = result.plans_xy.shape[1] if result.plans_xy.ndim == 3 else 0
+    xy = np.full((steps, n, points, 2), np.nan, np.float32)
+    modes = np.full((steps, n), -1, np.int8)
+    for k, (r, m) in enumerate(zip(result.rollouts_xy, result.rollout_modes, strict=True)):
+        xy[k, : len(r)], modes[k, : len(m)] = r, m
+    return {"rollouts_xy": xy, "rollout_modes": modes}
+
+
 def write_run(result: RunResult, scenario: catalog.Scenario, out_dir: Path, figures: bool = True) -> Path:
     """The run's trace, figures and, last, its summary (see the module docstring)."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -72,7 +85,7 @@ def write_run(result: RunResult, scenario: catalog.Scenario, out_dir: Path, figu
     if stale.exists():
         stale.unlink()  # a crash below must not leave an older run's summary behind
     np.savez_compressed(out_dir / "trace.npz", plans_xy=result.plans_xy,
-                        selected=np.array(result.selected), **result.trace)
+                        selected=np.array(result.selected), **padded_rollouts(result), **result.trace)
     if figures:
         plot_snapshots(result, scenario, out_dir / "snapshots.png")
         plot_timeseries([result], out_dir / "timeseries.png")
@@ -168,8 +181,16 @@ def demo(out_dir: Path, controllers: tuple[str, ...] = ("mmppi", "mppi"), backen
             f"Controllers {', '.join(controllers)} on the {len(DEMO_SCENARIOS)} reference scenarios "
             f"({backend} backend, K = 2600, T = 50, plant double-track at 1 kHz, controller at 20 Hz, "
             "lockstep).\n\n" + table + "\nFigures: `<scenario>/compare.png`, `<scenario>/timeseries.png`, "
-            "`<scenario>/<controller>/snapshots.png`.\n")
+            "`<scenario>/<controller>/snapshots.png`; an animation in "
+            f"`{DEMO_SCENARIOS[0]}/{controllers[0]}/animation.gif`; all of it in `report.html`.\n")
     (out_dir / "README.md").write_text(text)
     print("\n" + table)
     print(f"wrote {out_dir}/README.md")
+    from scenarios.animate import animate_run
+    from scenarios.report import write_report
+
+    first = out_dir / DEMO_SCENARIOS[0] / controllers[0]
+    for path in animate_run(first):
+        print(f"wrote {path}")
+    print(f"wrote {write_report(out_dir, 'mmppi demo')}")
     return out_dir / "README.md"

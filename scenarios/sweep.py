@@ -174,11 +174,18 @@ def flatten_summary(s: dict[str, Any]) -> dict[str, Any]:
 
 
 def _host() -> dict[str, Any]:
-    from mmppi.bench import gpu_name
+    """Where a cell ran (computed once per worker process)."""
+    global _HOST
+    if _HOST is None:
+        from mmppi.bench import machine_info
 
-    return {"host": platform.node(), "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count(), "gpu": gpu_name(), "omp_threads": os.environ.get("OMP_NUM_THREADS"),
-            "python": platform.python_version()}
+        info = machine_info()
+        _HOST = {"host": platform.node(), "cpu": info.get("cpu"), "cores": info.get("cores"),
+                 "gpu": info.get("gpu"), "python": info.get("python"), "cc": info.get("cc")}
+    return {**_HOST, "omp_threads": os.environ.get("OMP_NUM_THREADS")}
+
+
+_HOST: dict[str, Any] | None = None
 
 
 def _utc(t: float) -> str:

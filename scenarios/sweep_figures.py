@@ -101,7 +101,7 @@ def plot_sweep(directory: Path, x: str | None = None, y: str | None = None, a: s
     if df.empty:
         raise ValueError(f"{directory}: the table has no runs")
     x, y = choose_axes(df, x, y)
-    controllers = list(dict.fromkeys(df["controller"]))
+    controllers = sorted(dict.fromkeys(df["controller"]), key=lambda c: (c != a, c != b, c))
     written = []
     fig, axes = plt.subplots(1, len(controllers), figsize=(5.2 * len(controllers), 4.4), squeeze=False)
     for ax, ctl in zip(axes[0], controllers, strict=True):

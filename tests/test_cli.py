@@ -29,6 +29,9 @@ def test_run_and_compare_write_their_files(tmp_path, capsys):
     assert main(["compare", "curve", "--controllers", "mmppi,mppi", "--samples", "64", "--speed", "15",
                  "--out", str(cmp_dir)]) == 0
     assert (cmp_dir / "compare.png").exists() and (cmp_dir / "mppi" / "summary.json").exists()
+    assert (cmp_dir / "optimality.png").exists()  # each sampling plan against the NLP optimum
+    opt = json.loads((cmp_dir / "mmppi" / "summary.json").read_text())["optimality"]
+    assert opt["steps"] > 0 and opt["solved"] > 0 and opt["gap_median"] is not None
     assert "->" in capsys.readouterr().out  # the result line of each run is printed
 
 

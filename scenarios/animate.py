@@ -1,0 +1,116 @@
+"""Animation of one closed-loop run (`mmppi animate RUN_DIR`, `mmppi run --animate`).
+
+From the run's `summary.json` and `trace.npz` (nothing is re-simulated): per control step the road, the
+obstacles (grey once perceived, pale before), the ego body, the sampled rollouts coloured by mode, the
+plan and the path driven so far; below, the speed and the mode shares up to that time. Written as
+`animation.gif` (matplotlib + Pillow) and, where ffmpeg is installed, `animation.mp4`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mmppi.modes import MODES
+
+
+def _scenario(summary: dict[str, Any], scenario: str | None) -> Any:
+    from scenarios import catalog
+
+    name = scenario or summary["scenario"]
+    try:
+        base = catalog.load(name)
+    except ValueError as err:
+        raise ValueError(f"{err}; pass the scenario file the run used (mmppi animate RUN_DIR --scenario "
+                         "FILE.toml)") from None
+    ttc = summary.get("ttc_s") if base.reveal == "ttc" else None
+    return base.with_overrides(summary.get("mu"), ttc, summary.get("initial_speed_mps"))
+
+
+def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, every: int = 1,
+                mp4: bool = True) -> list[Path]:
+    """Write the animation of the run in `run_dir`; the paths written (GIF first)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    from scenarios.figures import CONTROLLER_COLOURS, MODE_COLOURS, draw_road
+    from scenarios.prediction_params import prediction_vehicle
+    from scenarios.world import body_corners_world
+
+    run_dir = Path(run_dir)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        tr = dict(np.load(run_dir / "trace.npz"))
+    except FileNotFoundError as err:
+        raise ValueError(f"{run_dir}: not a run directory ({err.filename} missing; `mmppi run` writes "
+                         "summary.json and trace.npz)") from None
+    if every < 1 or not fps > 0:
+        raise ValueError(f"every = {every}, fps = {fps}: must be >= 1 and > 0")
+    scen = _scenario(summary, scenario)
+    body = prediction_vehicle(scen.mu)
+    t, x, y = tr["t_s"], tr["x_m"], tr["y_m"]
+    plans = tr["plans_xy"]
+    rollouts = tr.get("rollouts_xy", np.zeros((len(t), 0, plans.shape[1], 2)))
+    modes = tr.get("rollout_modes", np.zeros((len(t), 0), int))
+    frames = list(range(0, len(t), every))
+
+    fig = plt.figure(figsize=(11, 6.2))
+    ax = fig.add_axes((0.06, 0.42, 0.92, 0.52))
+    ax_v = fig.add_axes((0.06, 0.08, 0.42, 0.26))
+    ax_w = fig.add_axes((0.56, 0.08, 0.42, 0.26))
+    x_hi = float(np.nanmax(plans[:, :, 0])) + 10
+    draw_road(ax, scen, s_max=x_hi + 20)
+    y_mid = 0.5 * (scen.path.left_edge_m + scen.path.right_edge_m)
+    colour = CONTROLLER_COLOURS.get(summary["controller"], "k")
+    ax_v.plot(t, tr["vx_mps"] * 3.6, color="0.8")
+    ax_v.set(xlabel="t [s]", ylabel="speed [km/h]", xlim=(t[0], t[-1]))
+    for m in MODES:
+        ax_w.plot(t, tr[f"w_{m}"], color=MODE_COLOURS[m], alpha=0.2)
+    ax_w.set(xlabel="t [s]", ylabel="mode share", xlim=(t[0], t[-1]), ylim=(-0.05, 1.05))
+    dynamic: list[Any] = []
+
+    def draw(k: int) -> list[Any]:
+        for artist in dynamic:
+            artist.remove()
+        dynamic.clear()
+        seen = tr["n_perceived"][k] > 0 if "n_perceived" in tr else True
+        for ob in scen.obstacles:
+            poly = ob.polygon(t[k])
+            dynamic.extend(ax.fill(poly[:, 0], poly[:, 1], color="tab:gray" if seen else "0.85", zorder=3))
+        for xy, m in zip(rollouts[k], modes[k], strict=True):
+            if m >= 0:
+                dynamic.extend(ax.plot(xy[:, 0], xy[:, 1], color=MODE_COLOURS[MODES[int(m)]], lw=0.5,
+                                       alpha=0.4))
+        dynamic.extend(ax.plot(x[: k + 1], y[: k + 1], "k-", lw=1.5))
+        dynamic.extend(ax.plot(plans[k][:, 0], plans[k][:, 1], "m-", lw=2.0))
+        corners = body_corners_world(x[k], y[k], tr["psi_rad"][k], body)
+        d = corners - corners.mean(axis=0)
+        corners = corners[np.argsort(np.arctan2(d[:, 1], d[:, 0]))]  # polygon order, not the corner list's
+        dynamic.extend(ax.fill(corners[:, 0], corners[:, 1], color=colour, zorder=4))
+        ax.set_xlim(x[k] - 25, x[k] + 75)
+        ax.set_ylim(y_mid - 9, y_mid + 9)
+        ax.set_title(f"{summary['scenario']} - {summary['controller']}   t = {t[k]:.2f} s   "
+                     f"v = {tr['vx_mps'][k] * 3.6:.0f} km/h   mode: {tr.get('selected', ['?'] * len(t))[k]}",
+                     fontsize=10)
+        dynamic.extend(ax_v.plot(t[: k + 1], tr["vx_mps"][: k + 1] * 3.6, color=colour))
+        for m in MODES:
+            dynamic.extend(ax_w.plot(t[: k + 1], tr[f"w_{m}"][: k + 1], color=MODE_COLOURS[m]))
+        return dynamic
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
+    written = [run_dir / "animation.gif"]
+    anim.save(written[0], writer=animation.PillowWriter(fps=fps), dpi=72)
+    if mp4 and animation.writers.is_available("ffmpeg"):
+        written.append(run_dir / "animation.mp4")
+        anim.save(written[1], writer=animation.FFMpegWriter(fps=fps), dpi=90)
+    plt.close(fig)
+    return written
+
+
+__all__ = ["animate_run"]

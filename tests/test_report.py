@@ -1,0 +1,75 @@
+"""Animation of a run and the static HTML report: every linked file exists, the HTML parses."""
+
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from scenarios.report import markdown_to_html, write_report
+from scenarios.runner import run_one
+
+VOID = {"meta", "img", "br", "hr", "link", "input"}
+
+
+class Checker(HTMLParser):
+    """Collects the links and checks that every non-void tag is closed in order."""
+
+    def __init__(self):
+        super().__init__()
+        self.stack, self.links, self.errors = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.links += [v for k, v in attrs if k in ("href", "src")]
+        if tag not in VOID:
+            self.stack.append(tag)
+
+    def handle_endtag(self, tag):
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"</{tag}> closes {self.stack[-1:] or 'nothing'}")
+        else:
+            self.stack.pop()
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report") / "dlc-low-mu" / "mppi"
+    run_one("dlc-low-mu", "mppi", samples=256, out_dir=out, verbose=False)
+    return out
+
+
+def test_animation_of_a_run(run_dir):
+    from PIL import Image
+
+    from scenarios.animate import animate_run
+
+    paths = animate_run(run_dir, every=20, mp4=False)
+    assert paths == [run_dir / "animation.gif"]
+    with Image.open(paths[0]) as gif:
+        assert gif.n_frames >= 3 and gif.size[0] > 500
+    with pytest.raises(ValueError, match="not a run directory"):
+        animate_run(run_dir.parent)
+
+
+def test_report_links_exist_and_html_parses(run_dir):
+    root = run_dir.parents[1]
+    (root / "README.md").write_text("# Demo\n\nSome `code` and **bold**.\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n"
+                                    "```sh\nmmppi demo\n```\n\n* one\n* two <and> more\n")
+    page = write_report(root, "test report")
+    text = page.read_text()
+    checker = Checker()
+    checker.feed(text)
+    checker.close()
+    assert not checker.errors and checker.stack == [], (checker.errors, checker.stack)
+    assert checker.links, "the report links nothing"
+    for link in checker.links:
+        assert not link.startswith(("/", "http")), link  # relative: the folder can be shared as it is
+        assert (root / link).is_file(), link
+    assert "snapshots.png" in text and "summary.json" in text and "<table>" in text
+    assert "&lt;and&gt;" in text  # text is escaped
+
+
+def test_markdown_subset():
+    out = markdown_to_html("## T\n\n| x |\n|---|\n| `y` |\n")
+    assert out == "<h3>T</h3>\n<table><tr><th>x</th></tr><tr><td><code>y</code></td></tr></table>"
+    with pytest.raises(ValueError, match="not a directory"):
+        write_report(Path("/nonexistent/dir"))
