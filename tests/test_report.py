@@ -52,8 +52,8 @@ def test_animation_of_a_run(run_dir):
 
 def test_report_links_exist_and_html_parses(run_dir):
     root = run_dir.parents[1]
-    (root / "README.md").write_text("# Demo\n\nSome `code` and **bold**.\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n"
-                                    "```sh\nmmppi demo\n```\n\n* one\n* two <and> more\n")
+    (root / "README.md").write_text("# Demo\n\nSome `code` and **bold**.\n\n| a | b |\n|---|---|\n"
+                                    "| 1 | 2 |\n\n```sh\nmmppi demo\n```\n\n* one\n* two <and> more\n")
     page = write_report(root, "test report")
     text = page.read_text()
     checker = Checker()
