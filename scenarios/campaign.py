@@ -1,8 +1,10 @@
 """Campaigns: several seeds per scenario and controller, aggregated into a markdown table (RESULTS.md).
 
-`mmppi campaign --seeds 20 --jobs 2` runs every (scenario, controller, seed) closed loop without figures,
-in `jobs` worker processes (each with one OpenMP thread, so the workers do not fight over the cores), and
-prints a `[k/N]` line with an ETA per finished run. Each run's `summary.json` lands in
+`mmppi campaign --seeds 20 --jobs 2` is a preset of `mmppi sweep` (`scenarios.sweep`) over seeds only: every
+(scenario, controller, seed) closed loop without figures, on `jobs` Dask workers (each with one OpenMP
+thread, so the workers do not fight over the cores; `--jobs 1`: in this process), with a `[k/N]` line
+and an ETA per finished run. The sweep's cell files and tidy table are in `OUT/sweep/`, so a rerun of an
+interrupted campaign at the same commit resumes. Each run's `summary.json` lands in
 `OUT/<scenario>/<controller>/seed<N>/` as it finishes; `OUT/results.md` (the aggregate table) is written
 last, atomically, and an interrupted campaign removes the stale one first, so the folder never shows a table
 that does not match its summaries.
@@ -17,15 +19,12 @@ size after the reveal, and solve times (mean of the runs' means, worst p99).
 from __future__ import annotations
 
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from scenarios import catalog
 from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
 from scenarios.runner import DEMO_SCENARIOS, write_json_atomic, write_text_atomic
 
@@ -43,56 +42,38 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _one_run(job: tuple[Any, ...]) -> dict[str, Any]:
-    """One closed loop in a worker (module-level so that it pickles)."""
-    from mmppi.settings import MPPISettings
-    from scenarios.closed_loop import run_closed_loop
-
-    name, controller, seed, backend, samples, overrides, faults, actuation, nlp_settings, latency = job
-    settings = (MPPISettings.from_dict({"backend": backend, "seed": seed, "samples": samples, **overrides})
-                if overrides and controller != "nlp" else None)
-    if controller == "nlp":
-        settings = nlp_settings
-    scenario = catalog.load(name)
-    summary = run_closed_loop(scenario, controller, backend, seed, samples, latency=latency,
-                              settings=settings,
-                              faults=faults, actuation=actuation).summary
-    summary["settings_overrides"] = dict(overrides)
-    return summary
-
-
 def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
                  samples: int = 2600, jobs: int = 1, first_seed: int = 0,
                  overrides: dict[str, Any] | None = None, faults: Any = None,
                  actuation: str = DEFAULT_ACTUATION, nlp_settings: Any = None,
                  latency: bool = False) -> list[dict[str, Any]]:
-    """Run the campaign (module docstring); `overrides` are `MPPISettings` fields for the sampling ones."""
-    from mmppi.settings import MPPISettings
+    """Run the campaign (module docstring): a sweep over seeds only (`scenarios.sweep`), `jobs` Dask
+    workers (1: in this process); `overrides` are `MPPISettings` fields for the sampling controllers."""
+    from scenarios.sweep import SweepSpec, done_cells, run_sweep
 
-    overrides = dict(overrides or {})
-    MPPISettings.from_dict(overrides, where="--setting")  # every value checked before anything runs
-    for name in scenarios:
-        catalog.load(name)
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
+    spec = SweepSpec(tuple(scenarios), seeds=seeds, first_seed=first_seed, controllers=tuple(controllers),
+                     backend=backend, samples=samples, actuation=actuation,
+                     overrides=tuple(sorted(dict(overrides or {}).items())), faults=faults,
+                     nlp_settings=nlp_settings, latency=latency)
+    spec.check()  # every value before anything runs
     out_dir.mkdir(parents=True, exist_ok=True)
     table_path = out_dir / "results.md"
     if table_path.exists():
         table_path.unlink()
-    if actuation not in ACTUATIONS:
-        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
-    runs = [(s, c, k, backend, samples, overrides, faults, actuation, nlp_settings, latency)
-            for s in scenarios for c in controllers for k in range(first_seed, first_seed + seeds)]
-    rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    if jobs > 1:
-        os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the workers
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_one_run, job) for job in runs]
-            for future in as_completed(futures):
-                rows.append(_record(future.result(), out_dir, len(rows) + 1, len(runs), t0))
-    else:
-        for job in runs:
-            rows.append(_record(_one_run(job), out_dir, len(rows) + 1, len(runs), t0))
+    count = [0]
+
+    def record(row: dict[str, Any]) -> None:
+        count[0] += 1
+        _record(row["summary"], out_dir, count[0], spec.n_cells, t0)
+
+    cells_dir = out_dir / "sweep"
+    run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
+    done = done_cells(cells_dir)
+    rows = [done[c["cell_id"]]["summary"] for c in spec.cells()]
     table = aggregate_table(rows)
     write_text_atomic(table_path, table)
     print("\n" + table)

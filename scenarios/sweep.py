@@ -85,6 +85,11 @@ class SweepSpec:
     plant: str = "double-track"
     samples: int = 2600
     actuation: str = DEFAULT_ACTUATION
+    # (key, value) pairs of `MPPISettings` fields for the sampling controllers (`--setting`)
+    overrides: tuple[tuple[str, Any], ...] = ()
+    faults: Any = None  # `scenarios.faults.Faults`, added to each scenario's own
+    nlp_settings: Any = None  # `mmppi.nlp.NLPSettings` for the "nlp" controller
+    latency: bool = False  # each input takes effect after its measured solve time
 
     def check(self) -> None:
         """Every name and value, before anything runs (ValueError naming the bad one)."""
@@ -108,6 +113,15 @@ class SweepSpec:
                 raise ValueError(f"--{name} {getattr(self, name)!r}: must be an integer >= 1")
         if self.first_seed < 0:
             raise ValueError(f"--first-seed {self.first_seed}: must be >= 0")
+        from mmppi.nlp import NLPSettings
+        from mmppi.settings import MPPISettings
+        from scenarios.faults import Faults
+
+        MPPISettings.from_dict(dict(self.overrides), where="--setting")
+        if self.faults is not None and not isinstance(self.faults, Faults):
+            raise ValueError(f"faults must be a scenarios.faults.Faults, got {type(self.faults).__name__}")
+        if self.nlp_settings is not None and not isinstance(self.nlp_settings, NLPSettings):
+            raise ValueError(f"nlp_settings must be an NLPSettings, got {type(self.nlp_settings).__name__}")
         n = self.n_cells
         if n > MAX_CELLS:
             raise ValueError(f"the grid has {n} cells (limit {MAX_CELLS}); use fewer values")
@@ -139,20 +153,45 @@ class SweepSpec:
 
 
 def cell_id(cell: dict[str, Any], spec: SweepSpec) -> str:
-    """A short stable hash of the cell's axis values and of what else decides its result."""
-    key = json.dumps([cell[a] for a in AXES] + [spec.backend, spec.plant, spec.samples, spec.actuation])
+    """A short stable hash of the cell's axis values, of everything else that decides its result, and of
+    the code's git commit (a cell is reused only by the same commit; uncommitted changes are not seen)."""
+    extra = [spec.backend, spec.plant, spec.samples, spec.actuation, repr(spec.overrides),
+             repr(spec.faults.active if spec.faults is not None else {}),
+             repr(asdict(spec.nlp_settings)) if spec.nlp_settings is not None else "", spec.latency,
+             _commit()]
+    key = json.dumps([cell[a] for a in AXES] + extra, default=repr)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
+_COMMIT: list[str | None] = []
+
+
+def _commit() -> str | None:
+    if not _COMMIT:
+        _COMMIT.append(git_commit())
+    return _COMMIT[0]
+
+
 def run_cell(cell: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
-    """One closed loop (runs in a worker); its row of the tidy table."""
+    """One closed loop (runs in a worker); its row of the tidy table, with the whole summary under
+    "summary" (kept in the cell file, not in the table)."""
+    from mmppi.settings import MPPISettings
     from scenarios.closed_loop import run_closed_loop
 
     t0 = time.time()
     scenario = catalog.load(cell["scenario"]).with_overrides(cell["mu"], cell["ttc_s"], cell["speed_mps"])
-    s = run_closed_loop(scenario, cell["controller"], spec.backend, cell["seed"], spec.samples, spec.plant,
-                        actuation=spec.actuation).summary
-    return {**cell, **flatten_summary(s), **_host(), "started_utc": _utc(t0), "wall_s": time.time() - t0}
+    controller, overrides = cell["controller"], dict(spec.overrides)
+    settings = None
+    if controller == "nlp":
+        settings = spec.nlp_settings
+    elif overrides:
+        settings = MPPISettings.from_dict({"backend": spec.backend, "seed": cell["seed"],
+                                           "samples": spec.samples, **overrides})
+    s = run_closed_loop(scenario, controller, spec.backend, cell["seed"], spec.samples, spec.plant,
+                        spec.latency, settings=settings, faults=spec.faults, actuation=spec.actuation).summary
+    s["settings_overrides"] = overrides
+    return {**cell, **flatten_summary(s), **_host(), "started_utc": _utc(t0), "wall_s": time.time() - t0,
+            "summary": s}
 
 
 def flatten_summary(s: dict[str, Any]) -> dict[str, Any]:
@@ -217,7 +256,7 @@ def write_table(out_dir: Path) -> Path:
     """`runs.parquet` and `runs.csv` from every finished cell; the parquet path."""
     import pandas as pd
 
-    rows = list(done_cells(out_dir).values())
+    rows = [{k: v for k, v in row.items() if k != "summary"} for row in done_cells(out_dir).values()]
     df = pd.DataFrame(rows)
     parquet = out_dir / "runs.parquet"
     tmp = parquet.with_suffix(".parquet.tmp")
@@ -237,10 +276,12 @@ def _bar(k: int, n: int, t0: float, width: int = 30) -> str:
 
 
 def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, workers: int | None = None,
-              progress: bool = True) -> Path:
-    """Run the cells of `spec` not yet in `out_dir` on Dask; write the table; return its path.
+              progress: bool = True, on_result: Any = None) -> Path:
+    """Run the cells of `spec` not yet in `out_dir`; write the table; return its path.
 
-    Ctrl-C cancels what is queued; the cells finished so far are kept and a rerun resumes.
+    On Dask (a LocalCluster of `workers` processes, default one per core, or the cluster at `scheduler`);
+    `workers=0`: one after the other in this process (no Dask). `on_result(row)` is called for each cell
+    as it finishes. Ctrl-C cancels what is queued; the cells finished so far are kept and a rerun resumes.
     """
     spec.check()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -251,16 +292,32 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
     todo = [c for c in cells if c["cell_id"] not in done]
     say = print if progress else (lambda *a, **k: None)
     say(f"sweep: {len(cells)} cells, {len(cells) - len(todo)} already done in {out_dir}, {len(todo)} to run")
-    commit = git_commit()
-    if todo:
-        _run_on_dask(todo, spec, out_dir, scheduler, workers, commit, say)
+    commit = _commit()
+    t0 = time.perf_counter()
+
+    def finished(row: dict[str, Any], k: int) -> None:
+        row["commit"] = commit
+        write_json_atomic(out_dir / "cells" / f"{row['cell_id']}.json", row)
+        clear = row["min_clearance_m"]
+        say(f"{_bar(k, len(todo), t0)}  {row['scenario']} {row['controller']} "
+            f"ttc {row['ttc_used_s']} mu {row['mu_used']} seed {row['seed']}: "
+            f"{'success' if row['success'] else 'FAIL'} "
+            f"({row['end']}, clearance {'n/a' if clear is None else f'{clear:.2f} m'})", flush=True)
+        if on_result is not None:
+            on_result(row)
+
+    if todo and workers == 0 and scheduler is None:
+        for k, cell in enumerate(todo, 1):
+            finished(run_cell(cell, spec), k)
+    elif todo:
+        _run_on_dask(todo, spec, scheduler, workers, finished, say)
     path = write_table(out_dir)
     say(f"wrote {path} and {out_dir / 'runs.csv'} ({len(done_cells(out_dir))} rows)")
     return path
 
 
-def _run_on_dask(todo: list[dict[str, Any]], spec: SweepSpec, out_dir: Path, scheduler: str | None,
-                 workers: int | None, commit: str | None, say: Any) -> None:
+def _run_on_dask(todo: list[dict[str, Any]], spec: SweepSpec, scheduler: str | None, workers: int | None,
+                 finished: Any, say: Any) -> None:
     import dask
     from distributed import Client, LocalCluster, as_completed
 
@@ -276,23 +333,15 @@ def _run_on_dask(todo: list[dict[str, Any]], spec: SweepSpec, out_dir: Path, sch
         client = Client(cluster)
     else:
         client = Client(scheduler)
-    t0 = time.perf_counter()
-    finished = 0
+    done = 0
     futures = [client.submit(run_cell, cell, spec, key=f"cell-{cell['cell_id']}", pure=False)
                for cell in todo]
     try:
         for future in as_completed(futures):
-            row = future.result()
-            row["commit"] = commit
-            write_json_atomic(out_dir / "cells" / f"{row['cell_id']}.json", row)
-            finished += 1
-            clear = row["min_clearance_m"]
-            say(f"{_bar(finished, len(todo), t0)}  {row['scenario']} {row['controller']} "
-                f"ttc {row['ttc_used_s']} mu {row['mu_used']} seed {row['seed']}: "
-                f"{'success' if row['success'] else 'FAIL'} "
-                f"({row['end']}, clearance {'n/a' if clear is None else f'{clear:.2f} m'})", flush=True)
+            done += 1
+            finished(future.result(), done)
     except KeyboardInterrupt:
-        say(f"\ninterrupted: {finished} of {len(todo)} cells finished and kept; rerun the same command to "
+        say(f"\ninterrupted: {done} of {len(todo)} cells finished and kept; rerun the same command to "
             "resume", file=sys.stderr)
         client.cancel(futures)
         raise

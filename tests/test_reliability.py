@@ -73,21 +73,25 @@ def test_summary_is_strict_json_with_non_finite_values_as_null(tmp_path):
 def test_an_interrupted_campaign_leaves_no_stale_table(tmp_path, monkeypatch):
     # defect 9: new summaries sat under a stale results.md
     (tmp_path / "results.md").write_text("| stale |")
-    import scenarios.campaign as campaign
+    import scenarios.sweep as sweep
 
-    def boom(job):
+    def boom(cell, spec):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(campaign, "_one_run", boom)
+    monkeypatch.setattr(sweep, "run_cell", boom)
     with pytest.raises(KeyboardInterrupt):
         run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)
     assert not (tmp_path / "results.md").exists()
 
 
-def test_a_campaign_writes_summaries_and_the_table(tmp_path):
+def test_a_campaign_writes_summaries_and_the_table(tmp_path, capsys):
     rows = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)
     assert len(rows) == 1 and (tmp_path / "curve" / "mppi" / "seed0" / "summary.json").exists()
     assert "| curve | mppi | " in (tmp_path / "results.md").read_text()
+    assert (tmp_path / "sweep" / "runs.parquet").exists()  # a campaign is a sweep over seeds
+    assert "[1/1] curve" in capsys.readouterr().out
+    again = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)  # resumes: nothing reruns
+    assert again == rows and "[1/1]" not in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("row", [[30.0, np.nan, 0.0, 0.0, 1.0], [np.inf, 0.0, 0.0, 0.0, 1.0],
