@@ -111,3 +111,19 @@ def test_success_maps_from_a_table(tmp_path):
     assert abs(lo - 0.5655) < 1e-3 and hi == 1.0
     with pytest.raises(ValueError, match="axis"):
         plot_sweep(tmp_path, x="banana", y="mu")
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_cleanly_and_keeps_the_finished_cells(tmp_path):
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "scenarios.cli", *SWEEP, "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "MPLBACKEND": "Agg"}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and len(done_cells(out)) < 1 and proc.poll() is None:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    output, _ = proc.communicate(timeout=90)
+    assert proc.returncode == 130, output[-2000:]
+    assert "interrupted:" in output and "rerun the same command to resume" in output
+    assert 1 <= len(done_cells(out)) < 4
