@@ -20,7 +20,11 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from mmppi.evaluator import GENERATED_DIR, generate_sources, model_name
 
     sources = generate_sources(args.obstacles, args.path_segments)
-    directory = GENERATED_DIR / model_name(args.obstacles, args.path_segments)
+    root = Path(args.out) if args.out else GENERATED_DIR
+    directory = root / model_name(args.obstacles, args.path_segments)
+    if not args.out and not args.check and "site-packages" in directory.parts:
+        raise ValueError(f"{directory} is inside an installed package; write the sources elsewhere with "
+                         "--out DIR (the evaluator reads the committed ones of a source checkout)")
     if args.check:
         stale = sources.stale_files(directory)
         if stale:
@@ -63,10 +67,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
     out = _output_dir(args.out or f"results/{args.scenario}/{args.controller}")
-    settings = _nlp_settings(args)
+    user = _user_files(args)
+    mppi, nlp = _settings_for(args, user)
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
-                  actuation=args.actuation, settings=settings if args.controller == "nlp" else None)
+                  actuation=args.actuation, settings=nlp if args.controller == "nlp" else mppi, user=user)
     if args.animate:
         from scenarios.animate import animate_run
 
@@ -99,6 +104,24 @@ def _controllers(text: str) -> list[str]:
     if bad or not names:
         raise ValueError(f"unknown controller(s) {bad or [text]}; choose from {', '.join(CONTROLLERS)}")
     return names
+
+
+def _user_files(args: argparse.Namespace):
+    from scenarios.user_files import UserFiles
+
+    return UserFiles.load(getattr(args, "vehicle", None), getattr(args, "settings", None))
+
+
+def _settings_for(args: argparse.Namespace, user) -> tuple:
+    """(MPPISettings or None, NLPSettings) from --settings, --nlp-settings, --nlp-solver and the run flags."""
+    if user.settings.nlp is not None and args.nlp_settings:
+        raise ValueError("--settings has an [nlp] table and --nlp-settings is given too: use one of them")
+    nlp = user.settings.nlp or _nlp_settings(args)
+    if user.settings.nlp is not None and args.nlp_solver:
+        nlp = nlp.replace(solver=args.nlp_solver)
+    mppi = (user.settings.mppi_settings(args.backend, args.samples, getattr(args, "seed", 0))
+            if user.settings.mppi else None)
+    return mppi, nlp
 
 
 def _nlp_settings(args: argparse.Namespace):
@@ -141,10 +164,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.runner import compare
 
     out = _output_dir(args.out or f"results/{args.scenario}")
+    user = _user_files(args)
+    mppi, nlp = _settings_for(args, user)
     compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
             latency=args.latency, faults=_faults(args.fault), actuation=args.actuation,
-            nlp_settings=_nlp_settings(args), optimality=not args.no_optimality)
+            nlp_settings=nlp, mppi_settings=mppi, optimality=not args.no_optimality, user=user)
     return 0
 
 
@@ -176,16 +201,21 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.sweep import SweepSpec, parse_values, run_sweep
 
+    user = _user_files(args)
     spec = SweepSpec(scenarios=tuple(args.scenario or ()), ttc_s=parse_values(args.ttc, "ttc"),
                      mu=parse_values(args.mu, "mu"), speed_mps=parse_values(args.speed, "speed"),
                      seeds=args.seeds, first_seed=args.first_seed,
                      controllers=tuple(_controllers(args.controllers)), backend=args.backend,
-                     plant=args.plant, samples=args.samples, actuation=args.actuation)
+                     plant=args.plant, samples=args.samples, actuation=args.actuation,
+                     overrides=user.settings.mppi, nlp_settings=user.settings.nlp,
+                     task=user.task if user.vehicle_path else None)
     spec.check()  # every name and value before the output directory or a cluster is touched
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
     try:
-        run_sweep(spec, _output_dir(args.out), scheduler=args.scheduler, workers=args.workers)
+        out = _output_dir(args.out)
+        user.copy_into(out)
+        run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers)
     except KeyboardInterrupt:
         return 130
     return 0
@@ -222,6 +252,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     p.add_argument("--out", help="output directory")
     _add_nlp_options(p)
+    _add_user_file_options(p)
     _add_fault_option(p)
 
 
@@ -240,6 +271,14 @@ def _add_fault_option(p: argparse.ArgumentParser) -> None:
                         "scenarios.faults.Faults, e.g. actuator_delay_s=0.1")
 
 
+def _add_user_file_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", metavar="FILE.toml",
+                   help="the prediction model's [vehicle] fields, [limits], [weights] "
+                        "(scenarios/user_files.py)")
+    p.add_argument("--settings", metavar="FILE.toml",
+                   help="controller settings: [mppi] (MPPISettings) and/or [nlp] (NLPSettings) tables")
+
+
 def _add_nlp_options(p: argparse.ArgumentParser) -> None:
     from mmppi.nlp import SOLVERS
 
@@ -255,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="mmppi", description=__doc__)
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    from mmppi import __version__
+
+    parser.add_argument("--version", action="version", version=f"mmppi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("info", help="summary of the prediction model and its parameter layout")
@@ -262,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("codegen", help="regenerate the kernel sources from the symbolic model")
     p.add_argument("--check", action="store_true", help="fail if the committed sources are stale")
+    p.add_argument("--out", help="write (or check) the sources under this directory instead of the package's "
+                                 "mmppi/generated/ (needed for an installed package)")
     p.add_argument("--obstacles", type=int, default=2, help="obstacle slots of the model")
     p.add_argument("--path-segments", type=int, default=4, help="path segment slots of the model")
     p.set_defaults(func=_cmd_codegen)
@@ -341,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
 
     p.add_argument("--actuation", default=DEFAULT_ACTUATION, choices=ACTUATIONS)
+    _add_user_file_options(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("plot-sweep", help="success-rate, difference and clearance maps of a sweep")

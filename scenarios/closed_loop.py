@@ -68,19 +68,20 @@ class RunResult:
 
 
 def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int = 0, samples: int = 2600,
-                    settings: Any = None) -> Any:
+                    settings: Any = None, task: Any = None) -> Any:
     """A controller for the scenario: prediction model from the plant vehicle (`prediction_params`), the
     scenario's friction known, reference speed = scenario speed.
 
     `name`: "mmppi", "mppi" (the paper's baseline), "mppi-zero" (the baseline plus a zero-noise sample),
     "mmppi-reroll" (MMPPI with the "nominal-reroll" combination) or "nlp". `settings`: `MPPISettings` for the
-    sampling controllers (default: backend, seed and samples as given), `NLPSettings` for "nlp".
+    sampling controllers (default: backend, seed and samples as given), `NLPSettings` for "nlp". `task`: a
+    `scenarios.user_files.Task` (a vehicle file's prediction-model fields, limits and weights).
     """
     from mmppi.settings import MPPISettings
 
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
-    kwargs = dict(vehicle=prediction_vehicle(scenario.mu), path=scenario.path, v_ref_mps=scenario.speed_mps)
+    kwargs = task_kwargs(scenario, task)
     if name == "nlp":
         from mmppi.nlp import NLPController, NLPSettings
 
@@ -92,6 +93,16 @@ def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int
     if name == "mmppi-reroll":
         return MultiModalMPPI(s.replace(combination="nominal-reroll"), **kwargs)
     return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
+
+
+def task_kwargs(scenario: Scenario, task: Any = None) -> dict[str, Any]:
+    """The controller's task for the scenario: the prediction vehicle (the plant car on the road's friction,
+    with a vehicle file's fields), limits and weights (the file's, else the defaults), path and speed."""
+    vehicle = task.prediction_vehicle(scenario.mu) if task is not None else prediction_vehicle(scenario.mu)
+    out = dict(vehicle=vehicle, path=scenario.path, v_ref_mps=scenario.speed_mps)
+    if task is not None:
+        out.update(limits=task.limits, weights=task.weights)
+    return out
 
 
 def plant_params(steer_rate_scale: float = 1.0) -> PlantParams:
@@ -121,7 +132,8 @@ def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> 
 def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
                     samples: int = 2600, plant: str = "double-track", latency: bool = False,
                     progress: Any = None, settings: Any = None, faults: Faults | None = None,
-                    actuation: str = DEFAULT_ACTUATION, optimality: bool = False) -> RunResult:
+                    actuation: str = DEFAULT_ACTUATION, optimality: bool = False,
+                    task: Any = None) -> RunResult:
     """Run one scenario closed loop; `progress(text)` is called about once per simulated second.
 
     `faults` (`scenarios.faults`) are added to the scenario's own `[faults]`. `actuation`: how plans become
@@ -132,15 +144,15 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     faults = scenario.faults.merged(**(faults.active if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
-    ctl = make_controller(controller, believed, backend, seed, samples, settings)
+    ctl = make_controller(controller, believed, backend, seed, samples, settings, task)
     checker = None
     if optimality and controller != "nlp":
         from scenarios.optimality import OptimalityCheck
 
-        checker = OptimalityCheck(vehicle=prediction_vehicle(believed.mu), path=believed.path,
-                                  v_ref_mps=believed.speed_mps)
+        checker = OptimalityCheck(**task_kwargs(believed, task))
     sim = make_plant(plant, world, faults.steer_rate_scale)
-    body, lim = prediction_vehicle(world.mu), Limits()  # the ego body and the command limits
+    body = prediction_vehicle(world.mu)  # the ego body (the plant car's)
+    lim = task.limits if task is not None and task.limits is not None else Limits()  # command limits
     perception = world.perception(body)
     delayed: deque[tuple[float, float]] = deque([(0.0, 0.0)] * round(faults.actuator_delay_s / PLANT_DT_S))
     overrun_done = not faults.overrun_at_reveal
@@ -260,6 +272,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     if controller == "nlp":
         summary["nlp_solver"] = ctl.settings.solver
         summary["nlp_derivatives"] = ctl.settings.derivatives
+    if task is not None:
+        summary["task_overrides"] = task.as_summary()
     if checker is not None:
         trace.update(checker.arrays())
         summary["optimality"] = checker.summary()
@@ -298,8 +312,11 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
     min_clear = outcome["min_clear"]
     moving = np.hypot(trace["vx_mps"], trace["vy_mps"]) > SIDESLIP_MIN_SPEED_MPS
     return {
-        "scenario": scenario.name, "controller": controller, "backend": backend, "seed": seed,
-        "samples": samples, "horizon": ctl.settings.horizon, "mu": scenario.mu,
+        # the controller's own settings where it has them (a --settings file may set backend and samples)
+        "scenario": scenario.name, "controller": controller,
+        "backend": getattr(ctl.settings, "backend", backend), "seed": getattr(ctl.settings, "seed", seed),
+        "samples": getattr(ctl.settings, "samples", samples), "horizon": ctl.settings.horizon,
+        "mu": scenario.mu,
         "ttc_s": scenario.reveal_ttc_s if scenario.reveal == "ttc" else None,
         "success": bool(success), "valid": valid, "invalid_reason": outcome["invalid"] or None,
         "collision": bool(collision), "off_road": bool(off_road),

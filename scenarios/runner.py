@@ -97,33 +97,45 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
             samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
             speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
             out_dir: Path | None = None, verbose: bool = True, settings: Any = None,
-            faults: Any = None, actuation: str = DEFAULT_ACTUATION, optimality: bool = False) -> RunResult:
+            faults: Any = None, actuation: str = DEFAULT_ACTUATION, optimality: bool = False,
+            user: Any = None) -> RunResult:
+    """One closed loop (`run_closed_loop`) with a progress line per simulated second; `user`: the
+    `scenarios.user_files.UserFiles` of --vehicle / --settings (their task is used, the files are copied
+    into `out_dir` and recorded in the summary)."""
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = print if verbose else None
     if verbose:
         print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
+    task = user.task if user is not None and user.vehicle_path else None
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
-                             settings=settings, faults=faults, actuation=actuation, optimality=optimality)
+                             settings=settings, faults=faults, actuation=actuation, optimality=optimality,
+                             task=task)
+    if user is not None and user.record():
+        result.summary["user_files"] = user.record()
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:
         write_run(result, scenario, out_dir)
+        if user is not None:
+            user.copy_into(out_dir)
         if verbose:
             print(f"  wrote {out_dir}/summary.json, trace.npz, snapshots.png, timeseries.png")
     return result
 
 
 def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_settings: Any = None,
-            optimality: bool = False, **kwargs: Any) -> list[RunResult]:
-    """Each controller on the scenario; `nlp_settings` (`NLPSettings`) for "nlp"; `optimality`: the
-    sampling controllers' plans scored against the NLP optimum at every step (`scenarios.optimality`)."""
+            optimality: bool = False, mppi_settings: Any = None, **kwargs: Any) -> list[RunResult]:
+    """Each controller on the scenario; `nlp_settings` (`NLPSettings`) for "nlp", `mppi_settings`
+    (`MPPISettings`) for the sampling ones; `optimality`: the sampling controllers' plans scored against
+    the NLP optimum at every step (`scenarios.optimality`)."""
     scenario = catalog.load(scenario_name).with_overrides(kwargs.pop("mu", None), kwargs.pop("ttc_s", None),
                                                           kwargs.pop("speed_mps", None))
     results = []
     for name in controllers:
         res = run_one(scenario_name, name, out_dir=out_dir / name, mu=scenario.mu,
                       ttc_s=scenario.reveal_ttc_s, speed_mps=scenario.speed_mps,
-                      settings=nlp_settings if name == "nlp" else None, optimality=optimality, **kwargs)
+                      settings=nlp_settings if name == "nlp" else mppi_settings, optimality=optimality,
+                      **kwargs)
         results.append(res)
     plot_compare(results, scenario, out_dir / "compare.png")
     plot_timeseries(results, out_dir / "timeseries.png")

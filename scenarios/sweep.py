@@ -90,6 +90,7 @@ class SweepSpec:
     faults: Any = None  # `scenarios.faults.Faults`, added to each scenario's own
     nlp_settings: Any = None  # `mmppi.nlp.NLPSettings` for the "nlp" controller
     latency: bool = False  # each input takes effect after its measured solve time
+    task: Any = None  # `scenarios.user_files.Task` of a vehicle file
 
     def check(self) -> None:
         """Every name and value, before anything runs (ValueError naming the bad one)."""
@@ -158,7 +159,7 @@ def cell_id(cell: dict[str, Any], spec: SweepSpec) -> str:
     extra = [spec.backend, spec.plant, spec.samples, spec.actuation, repr(spec.overrides),
              repr(spec.faults.active if spec.faults is not None else {}),
              repr(asdict(spec.nlp_settings)) if spec.nlp_settings is not None else "", spec.latency,
-             _commit()]
+             repr(spec.task.as_summary()) if spec.task is not None else "", _commit()]
     key = json.dumps([cell[a] for a in AXES] + extra, default=repr)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
@@ -188,7 +189,8 @@ def run_cell(cell: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
         settings = MPPISettings.from_dict({"backend": spec.backend, "seed": cell["seed"],
                                            "samples": spec.samples, **overrides})
     s = run_closed_loop(scenario, controller, spec.backend, cell["seed"], spec.samples, spec.plant,
-                        spec.latency, settings=settings, faults=spec.faults, actuation=spec.actuation).summary
+                        spec.latency, settings=settings, faults=spec.faults, actuation=spec.actuation,
+                        task=spec.task).summary
     s["settings_overrides"] = overrides
     return {**cell, **flatten_summary(s), **_host(), "started_utc": _utc(t0), "wall_s": time.time() - t0,
             "summary": s}

@@ -1,0 +1,93 @@
+"""--vehicle and --settings: what the files change, their errors, the copies and records in a run."""
+
+import json
+
+import pytest
+
+from scenarios.cli import main
+from scenarios.user_files import load_settings_file, load_vehicle_file
+
+VEHICLE = """
+[vehicle]
+mass_kg = 1500.0
+mu = 0.6
+
+[weights]
+contour = 2.0
+"""
+SETTINGS = """
+[mppi]
+temperature = 30.0
+samples = 128
+
+[nlp]
+solver = "sqp-rti"
+"""
+
+
+def write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_vehicle_file_changes_the_prediction_model_only_where_it_says(tmp_path):
+    from scenarios.prediction_params import prediction_vehicle
+
+    task = load_vehicle_file(write(tmp_path, "car.toml", VEHICLE))
+    veh, plant = task.prediction_vehicle(1.0), prediction_vehicle(1.0)
+    assert veh.mass_kg == 1500.0 and veh.mu == 0.6  # the file's belief of the friction
+    assert veh.lf_m == plant.lf_m and veh.cornering_stiffness_front_npr == plant.cornering_stiffness_front_npr
+    assert task.weights.contour == 2.0 and task.limits is None
+    assert task.as_summary()["vehicle"] == {"mass_kg": 1500.0, "mu": 0.6}
+
+
+def test_settings_file_wins_over_the_flags_except_the_seed(tmp_path):
+    s = load_settings_file(write(tmp_path, "s.toml", SETTINGS))
+    m = s.mppi_settings(backend="c", samples=2600, seed=7)
+    assert m.temperature == 30.0 and m.samples == 128 and m.seed == 7 and m.backend == "c"
+    assert s.nlp.solver == "sqp-rti"
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("v.toml", "[vehicle]\nmasss_kg = 1.0\n", r"\[vehicle\].*masss_kg"),
+    ("v.toml", "[vehicle]\nmass_kg = -1.0\n", r"\[vehicle\].*mass_kg"),
+    ("v.toml", "[car]\nmass_kg = 1.0\n", r"unknown table.*car"),
+    ("v.toml", "[vehicle]\n[vehicle.tyre]\nc = 1\n", r"\[vehicle\] tyre: unknown table"),
+    ("s.toml", "[mppi]\nseed = 3\n", r"\[mppi\] seed"),
+    ("s.toml", "[mppi]\ntempreature = 3\n", r"\[mppi\].*tempreature"),
+    ("s.toml", "[nlp]\nmax_iter = 0\n", r"NLPSettings.max_iter"),
+    ("s.toml", "[mppi\n", r"not valid TOML"),
+])
+def test_bad_files_are_errors_naming_the_key(tmp_path, capsys, name, text, message):
+    import re
+
+    path = write(tmp_path, name, text)
+    flag = "--vehicle" if name.startswith("v") else "--settings"
+    assert main(["run", "dlc-low-mu", flag, str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and re.search(message, err), err
+
+
+def test_run_copies_and_records_the_files(tmp_path):
+    car, settings = write(tmp_path, "car.toml", VEHICLE), write(tmp_path, "s.toml", SETTINGS)
+    out = tmp_path / "run"
+    assert main(["run", "dlc-low-mu", "--controller", "mppi", "--vehicle", str(car), "--settings",
+                 str(settings), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["samples"] == 128  # the settings file's, not the --samples default
+    assert summary["task_overrides"]["vehicle"] == {"mass_kg": 1500.0, "mu": 0.6}
+    assert summary["task_overrides"]["weights"]["contour"] == 2.0
+    files = summary["user_files"]
+    assert set(files) == {"vehicle", "settings"} and len(files["vehicle"]["sha256"]) == 64
+    assert (out / "vehicle.toml").read_text() == VEHICLE and (out / "settings.toml").read_text() == SETTINGS
+
+
+def test_the_example_files_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "examples"
+    task = load_vehicle_file(root / "vehicle.toml")
+    assert task.prediction_vehicle(1.0).mass_kg == 1150.0 and task.limits.max_steer_rate_radps == 0.8
+    s = load_settings_file(root / "settings.toml")
+    assert s.mppi_settings("c", 2600, 0).samples == 2048 and s.nlp.solver == "sqp-rti"
