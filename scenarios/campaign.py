@@ -47,7 +47,7 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  samples: int = 2600, jobs: int = 1, first_seed: int = 0,
                  overrides: dict[str, Any] | None = None, faults: Any = None,
                  actuation: str = DEFAULT_ACTUATION, nlp_settings: Any = None,
-                 latency: bool = False) -> list[dict[str, Any]]:
+                 latency: bool = False, task: Any = None) -> list[dict[str, Any]]:
     """Run the campaign (module docstring): a sweep over seeds only (`scenarios.sweep`), `jobs` Dask
     workers (1: in this process); `overrides` are `MPPISettings` fields for the sampling controllers."""
     from scenarios.sweep import SweepSpec, done_cells, run_sweep
@@ -57,7 +57,7 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     spec = SweepSpec(tuple(scenarios), seeds=seeds, first_seed=first_seed, controllers=tuple(controllers),
                      backend=backend, samples=samples, actuation=actuation,
                      overrides=tuple(sorted(dict(overrides or {}).items())), faults=faults,
-                     nlp_settings=nlp_settings, latency=latency)
+                     nlp_settings=nlp_settings, latency=latency, task=task)
     spec.check()  # every value before anything runs
     out_dir.mkdir(parents=True, exist_ok=True)
     table_path = out_dir / "results.md"

@@ -80,6 +80,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if res.summary["success"] or not args.strict else 1
 
 
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from scenarios.identify import curve_errors, identify, plot_identification, write_vehicle_toml
+    from scenarios.sweep import parse_values
+
+    mus = parse_values(args.mu, "mu") or (1.0, 0.5)
+    if any(not 0.05 <= m <= 2.0 for m in mus) or not 1.0 <= args.speed <= 60.0 or not 0 < args.ramp <= 5:
+        raise ValueError(f"--mu {args.mu} (each in [0.05, 2]), --speed {args.speed} (1-60 m/s), --ramp "
+                         f"{args.ramp} (0-5 deg/s): out of range")
+    out = Path(args.out)
+    if out.parent and not out.parent.exists():
+        raise ValueError(f"--out {out}: its folder does not exist")
+    print(f"identify: constant-speed steering ramps at {args.speed:g} m/s, {args.ramp:g} deg/s, mu "
+          f"{', '.join(f'{m:g}' for m in mus)}")
+    ident, runs = identify(tuple(mus), args.speed, args.ramp, progress=print)
+    print(f"  cornering stiffness front {ident.cornering_stiffness_front_npr:.0f} N/rad, rear "
+          f"{ident.cornering_stiffness_rear_npr:.0f} N/rad; effective peak friction "
+          + ", ".join(f"{v:.3f} at mu {m:g}" for m, v in sorted(ident.mu_fit.items())))
+    for mu, errs in sorted(curve_errors(ident, runs).items()):
+        line = "; ".join(f"{name}: a_y RMS {e['ay_rms']:.2f} m/s^2, sideslip RMS {e['beta_rms_deg']:.2f} deg"
+                         for name, e in errs.items())
+        print(f"  steady-state error at mu {mu:g}: {line}")
+    print(f"wrote {write_vehicle_toml(out, ident, args.speed, args.ramp)}")
+    print(f"wrote {plot_identification(ident, runs, out.with_suffix('.png'))}")
+    return 0
+
+
 def _cmd_animate(args: argparse.Namespace) -> int:
     from scenarios.animate import animate_run
 
@@ -192,9 +218,15 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else DEMO_SCENARIOS
     if args.seeds < 1 or args.jobs < 1:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
-    run_campaign(_output_dir(args.out), scenarios, tuple(_controllers(args.controllers)), args.seeds,
-                 args.backend, args.samples, args.jobs, args.first_seed, _settings_overrides(args.setting),
-                 _faults(args.fault), args.actuation, _nlp_settings(args), args.latency)
+    user = _user_files(args)
+    overrides = {**dict(user.settings.mppi), **_settings_overrides(args.setting)}
+    nlp = user.settings.nlp or _nlp_settings(args)
+    out = _output_dir(args.out)
+    user.copy_into(out)
+    run_campaign(out, scenarios, tuple(_controllers(args.controllers)), args.seeds,
+                 args.backend, args.samples, args.jobs, args.first_seed, overrides,
+                 _faults(args.fault), args.actuation, nlp, args.latency,
+                 task=user.task if user.vehicle_path else None)
     return 0
 
 
@@ -322,6 +354,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true", help="also write animation.gif (and .mp4 with ffmpeg)")
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("identify", help="identify the prediction model's tyres by quasi-steady circular "
+                                        "driving of the plant -> a vehicle file for --vehicle")
+    p.add_argument("--out", default="car.toml",
+                   help="the vehicle file to write (default: %(default)s; a .png of the fit beside it)")
+    p.add_argument("--mu", help="road frictions, as for sweep (default: 1.0,0.5)")
+    p.add_argument("--speed", type=float, default=15.0, help="constant speed [m/s] (default: %(default)s)")
+    p.add_argument("--ramp", type=float, default=0.5, help="steering ramp [deg/s] (default: %(default)s)")
+    p.set_defaults(func=_cmd_identify)
+
     p = sub.add_parser("animate", help="animation of a run: animation.gif (and .mp4 where ffmpeg exists)")
     p.add_argument("run_dir", help="a run's folder (summary.json, trace.npz)")
     p.add_argument("--scenario", help="the scenario file the run used, if it was not a built-in one")
@@ -363,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/campaign")
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     _add_nlp_options(p)
+    _add_user_file_options(p)
     p.set_defaults(func=_cmd_campaign)
 
     p = sub.add_parser("sweep", help="closed loops over a grid (scenario x TTC x mu x speed x seeds x "
