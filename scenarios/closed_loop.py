@@ -24,7 +24,7 @@ import math
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from scenarios.metrics import StopDetector, clearance_m
 from scenarios.metrics import off_road as is_off_road
 from scenarios.plant_params import PlantParams
 from scenarios.prediction_params import prediction_vehicle
+
+if TYPE_CHECKING:
+    from scenarios.plant import Plant
 
 PLANT_DT_S = 1e-3
 NOISE_SCALE = np.array([NOISE_STD[k] for k in ("x_m", "y_m", "psi_rad", "vx_mps", "vy_mps")])
@@ -129,8 +132,21 @@ def make_plant(kind: str, scenario: Scenario, steer_rate_scale: float = 1.0) -> 
     raise ValueError(f"unknown plant {kind!r}; choose double-track or commonroad-std")
 
 
-def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str = "c", seed: int = 0,
-                    samples: int = 2600, plant: str = "double-track", latency: bool = False,
+class Controller(Protocol):
+    """What the closed loop needs from a controller (`MultiModalMPPI`, `MPPI`, `NLPController`, or your own):
+    `settings.dt_s` (its period and prediction step [s]), `settings.horizon`, and `step(x, obstacles)` with
+    x the (nx,) state estimate `model.vehicle.State` and obstacles the (n, 5) perceived rows
+    `(x, y, vx, vy, radius)`, returning an `mmppi.plan.Plan` (`u_applied`, `u_plan`, `x_plan` and
+    `selected` are what the loop uses; the rest may keep their defaults). An optional `name` labels it."""
+
+    settings: Any
+
+    def step(self, x: np.ndarray, obstacles: Any = ()) -> Any: ...
+
+
+def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", backend: str = "c",
+                    seed: int = 0, samples: int = 2600, plant: str | Plant = "double-track",
+                    latency: bool = False,
                     progress: Any = None, settings: Any = None, faults: Faults | None = None,
                     actuation: str = DEFAULT_ACTUATION, optimality: bool = False,
                     task: Any = None) -> RunResult:
@@ -139,18 +155,34 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     `faults` (`scenarios.faults`) are added to the scenario's own `[faults]`. `actuation`: how plans become
     actuator commands, "integrate" or "lead" (`scenarios.actuation`). `optimality`: score every applied
     plan against the converged NLP optimum from the same state (`scenarios.optimality`; not for "nlp").
+
+    `controller` and `plant` are names (`CONTROLLERS`; "double-track", "commonroad-std") or instances
+    following `Controller` and `scenarios.plant.Plant`. An instance is used as it is: a controller instance
+    keeps its own prediction model (a friction fault's belief does not reach it), and a plant instance gets
+    the scenario's road friction as its `mu`; the actuation's lead uses the plant's `params` if it has them
+    (`scenarios.plant_params.PlantParams`), else the default plant's actuators.
     """
     rng = np.random.default_rng(seed)
     faults = scenario.faults.merged(**(faults.active if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
-    ctl = make_controller(controller, believed, backend, seed, samples, settings, task)
+    own_controller = not isinstance(controller, str)
+    ctl = controller if own_controller else make_controller(controller, believed, backend, seed, samples,
+                                                             settings, task)
+    controller = getattr(ctl, "name", type(ctl).__name__) if own_controller else controller
     checker = None
     if optimality and controller != "nlp":
         from scenarios.optimality import OptimalityCheck
 
         checker = OptimalityCheck(**task_kwargs(believed, task))
-    sim = make_plant(plant, world, faults.steer_rate_scale)
+    if isinstance(plant, str):
+        sim = make_plant(plant, world, faults.steer_rate_scale)
+    else:
+        if faults.steer_rate_scale != 1.0:
+            raise ValueError("the slow-steering fault needs a named plant (it changes the plant's "
+                             "parameters)")
+        sim, plant = plant, type(plant).__name__
+        sim.mu = world.mu
     body = prediction_vehicle(world.mu)  # the ego body (the plant car's)
     lim = task.limits if task is not None and task.limits is not None else Limits()  # command limits
     perception = world.perception(body)
@@ -162,7 +194,9 @@ def run_closed_loop(scenario: Scenario, controller: str = "mmppi", backend: str 
     sim.reset(x_m=x0 - math.sin(psi0) * scenario.ego_y_m, y_m=y0 + math.cos(psi0) * scenario.ego_y_m,
               psi_rad=psi0, speed_mps=scenario.speed_mps)
     control_dt_s = ctl.settings.dt_s
-    act = Actuation(actuation, plant_params(faults.steer_rate_scale), lim, control_dt_s)
+    sim_params = getattr(sim, "params", None)
+    act = Actuation(actuation, sim_params if isinstance(sim_params, PlantParams)
+                    else plant_params(faults.steer_rate_scale), lim, control_dt_s)
     steps_per_ctrl = round(control_dt_s / PLANT_DT_S)
     first_obstacle_s = min((path.project(*ob.centre(0.0), ob.centre(0.0)[0]) for ob in scenario.obstacles),
                            default=math.inf)

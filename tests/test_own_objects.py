@@ -1,0 +1,42 @@
+"""run_closed_loop with the user's own controller and plant instances (the Controller and Plant protocols),
+as the README's example does."""
+
+import numpy as np
+
+from mmppi.plan import Plan
+from mmppi.settings import ControllerSettings
+from scenarios import catalog
+from scenarios.closed_loop import run_closed_loop
+from scenarios.plant import DoubleTrackPlant
+
+
+class BrakeOnly:
+    """Full braking, steering held: the README's controller of one's own."""
+
+    name, settings = "brake-only", ControllerSettings()
+
+    def step(self, x, obstacles=()):
+        T = self.settings.horizon
+        u = np.tile([0.0, -25.0], (T, 1))  # [steer rate rad/s, jerk m/s^3]
+        x_plan = np.repeat(np.asarray(x)[None], T + 1, axis=0)  # no prediction of its own
+        return Plan(u_applied=u[0], u_plan=u, x_plan=x_plan, cost=0.0, modes=(), selected="brake",
+                    rollouts=np.zeros((0, T + 1, len(x))), rollout_modes=np.zeros(0, int))
+
+
+class CountingPlant(DoubleTrackPlant):
+    steps = 0
+
+    def step(self, steer_cmd_rad, accel_cmd_mps2):
+        CountingPlant.steps += 1
+        super().step(steer_cmd_rad, accel_cmd_mps2)
+
+
+def test_own_controller_and_plant():
+    plant = CountingPlant(mu=0.3)
+    res = run_closed_loop(catalog.load("dlc-low-mu"), BrakeOnly(), plant=plant)
+    s = res.summary
+    assert s["controller"] == "brake-only" and s["plant"] == "CountingPlant"
+    assert plant.mu == 0.7  # the scenario's road friction, not the instance's
+    assert CountingPlant.steps == round(1000 * s["sim_time_s"])
+    assert s["end"] == "stopped" and s["stopped_before_first_obstacle"] and s["success"]
+    assert s["modes_selected"] == {"brake": len(res.selected)}
