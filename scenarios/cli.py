@@ -274,13 +274,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="a built-in scenario (see `mmppi scenarios`) or a scenario TOML file")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
+                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
+    p.add_argument("--seed", type=int, default=0, help="the run's seed (sampling, perception noise)")
     p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
     p.add_argument("--mu", type=float, help="override the road friction")
     p.add_argument("--ttc", type=float, help="override the reveal TTC [s]")
     p.add_argument("--speed", type=float, help="override the initial and reference speed [m/s]")
-    p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"))
+    p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"),
+                   help="the simulated car")
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     p.add_argument("--out", help="output directory")
     _add_nlp_options(p)
@@ -321,6 +323,18 @@ def _add_nlp_options(p: argparse.ArgumentParser) -> None:
                    help="NLPSettings of the nlp controller from the [nlp] table of a TOML file")
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Help texts end with the flag's default, where it has one (not for None / False / already named)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("%(default)" not in text and "default:" not in text and action.option_strings
+                and action.default is not None and action.default is not False
+                and action.default != argparse.SUPPRESS):
+            text += " (default: %(default)s)"
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     from scenarios.closed_loop import CONTROLLERS as CONTROLLER_NAMES
 
@@ -330,6 +344,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"mmppi {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
+    # every flag's help shows its default; --controller and --controllers are one flag on every command
+    add_parser = sub.add_parser
+
+    def _sub(*args, **kwargs):
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        return add_parser(*args, **kwargs)
+
+    sub.add_parser = _sub
 
     p = sub.add_parser("info", help="summary of the prediction model and its parameter layout")
     p.set_defaults(func=_cmd_info)
@@ -347,7 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="one closed-loop run: summary.json, trace.npz and figures")
     _add_run_options(p)
-    p.add_argument("--controller", default="mmppi", choices=CONTROLLER_NAMES,
+    p.add_argument("--controller", "--controllers",
+                   dest="controller", default="mmppi", choices=CONTROLLER_NAMES,
                    help="mmppi; mppi (the paper's baseline); mppi-zero (baseline + zero-noise sample); "
                         "mmppi-reroll (the nominal-reroll combination); nlp (default: %(default)s)")
     p.add_argument("--strict", action="store_true", help="exit 1 when the run does not succeed")
@@ -371,12 +394,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_animate)
 
     p = sub.add_parser("report", help="a static HTML page of a results folder: report.html")
-    p.add_argument("directory")
+    p.add_argument("directory", help="a results folder")
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("compare", help="several controllers on one scenario, side by side")
     _add_run_options(p)
-    p.add_argument("--controllers", default="mmppi,mppi,nlp",
+    p.add_argument("--controllers", "--controller", dest="controllers", default="mmppi,mppi,nlp",
                    help=f"comma-separated, from {','.join(CONTROLLER_NAMES)} (default: %(default)s)")
     p.add_argument("--no-optimality", action="store_true",
                    help="skip the per-step comparison of the sampling controllers' plans with the converged "
@@ -385,7 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="MMPPI vs MPPI on the four reference scenarios (what `make demo` runs)")
     p.add_argument("--out", default="results", help="output directory (default: results)")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
+                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
     p.add_argument("--openloop", action="store_true", help="only the model summary and open-loop figure")
     p.set_defaults(func=_cmd_demo)
 
@@ -398,10 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "e.g. temperature=30")
     _add_fault_option(p)
     p.add_argument("--scenarios", help="comma-separated (default: the four reference scenarios)")
-    p.add_argument("--controllers", default="mmppi,mppi")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
-    p.add_argument("--samples", type=int, default=2600)
-    p.add_argument("--out", default="results/campaign")
+    p.add_argument("--controllers", "--controller", dest="controllers", default="mmppi,mppi",
+                   help="comma-separated controllers")
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
+                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
+    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
+    p.add_argument("--out", default="results/campaign", help="output folder")
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     _add_nlp_options(p)
     _add_user_file_options(p)
@@ -415,25 +441,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mu", help="road friction values, as --ttc (default: the scenario's)")
     p.add_argument("--speed", help="initial and reference speeds [m/s], as --ttc (default: the scenario's)")
     p.add_argument("--seeds", type=int, default=1, help="seeds per cell (default: %(default)s)")
-    p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--controllers", default="mmppi,mppi")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"))
-    p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"))
-    p.add_argument("--samples", type=int, default=2600)
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed")
+    p.add_argument("--controllers", "--controller", dest="controllers", default="mmppi,mppi",
+                   help="comma-separated controllers")
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
+                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
+    p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"),
+                   help="the simulated car")
+    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="an existing Dask scheduler (default: a LocalCluster, one worker per core)")
     p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")
-    p.add_argument("--out", default="results/sweep")
+    p.add_argument("--out", default="results/sweep", help="output folder (a rerun resumes there)")
     from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
 
-    p.add_argument("--actuation", default=DEFAULT_ACTUATION, choices=ACTUATIONS)
+    p.add_argument("--actuation", default=DEFAULT_ACTUATION, choices=ACTUATIONS,
+                   help="how plans become actuator commands (docs/closed_loop.md)")
     _add_user_file_options(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("plot-sweep", help="success-rate, difference and clearance maps of a sweep")
     p.add_argument("directory", help="the sweep's --out directory")
     p.add_argument("--x", help="axis: ttc, mu, speed or seed (default: the two with most values)")
-    p.add_argument("--y")
+    p.add_argument("--y", help="the other axis")
     p.add_argument("--a", default="mmppi", help="difference map: this controller ...")
     p.add_argument("--b", default="mppi", help="... minus this one")
     p.set_defaults(func=_cmd_plot_sweep)
@@ -441,10 +471,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
     p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),
                    help="repeatable; default: c (and cuda when a GPU is present)")
-    p.add_argument("--controller", default="all", choices=("all", "rollout", "mmppi", "mppi", "nlp"))
-    p.add_argument("--samples", type=int, default=2600)
-    p.add_argument("--horizon", type=int, default=50)
-    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--controller", default="all", choices=("all", "rollout", "mmppi", "mppi", "nlp"),
+                   help="what to time")
+    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
+    p.add_argument("--horizon", type=int, default=50, help="T, prediction steps")
+    p.add_argument("--repeats", type=int, default=30, help="timed calls per row")
     p.add_argument("--fast-math", action="store_true", help="cuda: NVRTC fast math for the controller steps")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_bench)

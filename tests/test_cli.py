@@ -48,3 +48,19 @@ def test_bench_controller_step_json(capsys):
     assert main(["bench", "--controller", "mmppi", "--samples", "256", "--repeats", "3", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["results"][0]["name"].startswith("mmppi-c") and report["results"][0]["median_ms"] > 0
+
+
+def test_every_flag_has_a_help_text_and_controller_flags_have_both_spellings():
+    import argparse
+
+    from scenarios.cli import build_parser
+
+    parser = build_parser()
+    subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, sub in subs.choices.items():
+        for action in sub._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, f"mmppi {name} {action.option_strings[0]} has no help"
+            if "--controllers" in action.option_strings or ("--controller" in action.option_strings
+                                                            and name != "bench"):
+                assert {"--controller", "--controllers"} <= set(action.option_strings), (name, action)
