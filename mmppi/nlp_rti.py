@@ -82,11 +82,12 @@ class RealTimeIteration:
     def stats(self) -> dict[str, Any]:
         return dict(self._stats)
 
-    def _convex(self, H: np.ndarray) -> np.ndarray:
-        """Stage Hessians (T, nz, nz) with eigenvalues clipped at `hessian_floor`."""
+    def _convex_root(self, H: np.ndarray) -> np.ndarray:
+        """R (T, nz, nz) with R_k' R_k = the stage Hessian H_k with its eigenvalues clipped at
+        `hessian_floor` (R_k = diag(sqrt(lambda)) V')."""
         H = 0.5 * (H + H.transpose(0, 2, 1))
         ev, V = np.linalg.eigh(H)
-        return (V * np.maximum(ev, self.hessian_floor)[:, None, :]) @ V.transpose(0, 2, 1)
+        return np.sqrt(np.maximum(ev, self.hessian_floor))[:, :, None] * V.transpose(0, 2, 1)
 
     def solve_qp(self, H: np.ndarray, g: np.ndarray, A: np.ndarray, lo: np.ndarray,
                  hi: np.ndarray) -> tuple[np.ndarray, bool, str, int]:
@@ -132,7 +133,7 @@ class RealTimeIteration:
         Z = np.concatenate([X[:-1], U], axis=1)  # (T, nz)
         pT = np.broadcast_to(pv, (T, pv.size))
         F, AB, grad, Hs = self._stage(Z, self._ks, pT)
-        H = self._convex(Hs)
+        R = self._convex_root(Hs)
         defect = F - X[1:]  # (T, nx): the guess's multiple-shooting gaps
         # condensing: dz_k = M_k dU + m_k, M_k = [S_k; E_k], dx_{k+1} = A_k dx_k + B_k du_k + d_k, dx_0 = 0
         n = T * NU
@@ -143,11 +144,13 @@ class RealTimeIteration:
             s_next[k] = AB[k] @ m[k] + defect[k]
             if k + 1 < T:
                 M[k + 1, :NX], m[k + 1, :NX] = S_next[k], s_next[k]
-        # stage by stage (T small products): one (n x T nz) product is large enough for OpenBLAS to start
-        # its threads, which then fight the rollout kernel's OpenMP threads for the cores (4x slower)
-        Mt = M.transpose(0, 2, 1)
-        Hc = (Mt @ (H @ M)).sum(axis=0)
-        gc = (Mt @ ((H @ m[:, :, None])[:, :, 0] + grad)[:, :, None]).sum(axis=0)[:, 0]
+        # Hc = sum_k M_k' H_k M_k = G' G with G the stacked R_k M_k: one (n x T nz) product, 0.24 ms on one
+        # core here against 0.61 ms for the T stage products summed (0.56 against 1.49 ms with both cores
+        # busy)
+        G = (R @ M).reshape(T * NZ, n)
+        Hc = G.T @ G
+        Hm = (R.transpose(0, 2, 1) @ (R @ m[:, :, None]))[:, :, 0]
+        gc = (M.transpose(0, 2, 1) @ (Hm + grad)[:, :, None]).sum(axis=0)[:, 0]
         Uf = U.ravel()
         iu = tr.iu.ravel()
         # the input bounds, and a trust region of step_limit x the rate limits around the guess
