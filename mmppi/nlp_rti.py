@@ -56,6 +56,9 @@ class RealTimeIteration:
 
     def __init__(self, tr: Any, fns: dict[str, ca.Function], hessian_floor: float = 1e-6,
                  slack_weight: float = 1e4, step_limit: float = 0.3, compiled: bool = True) -> None:
+        import daqp  # imported here, not in the first control step (it took part of that step's time)
+
+        self._daqp = daqp
         self.tr, T = tr, tr.horizon
         self.hessian_floor, self.slack_weight, self.step_limit = hessian_floor, slack_weight, step_limit
         self.n_h = tr.n_h
@@ -93,9 +96,7 @@ class RealTimeIteration:
                  hi: np.ndarray) -> tuple[np.ndarray, bool, str, int]:
         """min 0.5 v'Hv + g'v s.t. lo[:n] <= v <= hi[:n], lo[n:] <= A v <= hi[n:] (DAQP):
         (v, solved, status, iterations)."""
-        import daqp
-
-        v, _, flag, info = daqp.solve(H, g, A, np.minimum(hi, QP_INF), np.maximum(lo, -QP_INF))
+        v, _, flag, info = self._daqp.solve(H, g, A, np.minimum(hi, QP_INF), np.maximum(lo, -QP_INF))
         return np.asarray(v), flag in QP_SOLVED, f"DAQP exit flag {flag}", int(info.get("iterations", -1))
 
     def merit(self, x: np.ndarray, U: np.ndarray, dU: np.ndarray, steps: np.ndarray, lo: np.ndarray,
