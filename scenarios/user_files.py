@@ -1,6 +1,7 @@
 """The user's own files on the command line: `--vehicle FILE.toml` and `--settings FILE.toml`.
 
-**Vehicle file** (tables `[vehicle]`, `[limits]`, `[weights]`, each optional; `model.params`):
+**Vehicle file** (tables `[vehicle]`, `[limits]`, `[weights]`, each optional; `model.params`), or a preset
+name (`VEHICLE_PRESETS`): `plant-slope` (the default) or `identified` (the result of `mmppi identify`):
 
 * `[vehicle]`: fields of `VehicleParams` that replace those of the prediction model, which are otherwise
   taken from the plant car (`scenarios.prediction_params.prediction_vehicle`). `mu` is the controller's
@@ -26,6 +27,13 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+#: `--vehicle NAME` presets: "plant-slope" (the default: the plant's tyre slope at zero slip, nothing
+#: replaced) and "identified" (`mmppi identify` with its defaults, shipped with the package)
+VEHICLE_PRESETS: dict[str, Path | None] = {
+    "plant-slope": None,
+    "identified": Path(__file__).with_name("data") / "vehicles" / "identified.toml",
+}
 
 
 def _read(path: str | Path, allowed: tuple[str, ...]) -> dict[str, Any]:
@@ -133,8 +141,10 @@ class UserFiles:
 
     @classmethod
     def load(cls, vehicle: str | None, settings: str | None) -> UserFiles:
-        return cls(Path(vehicle) if vehicle else None, Path(settings) if settings else None,
-                   load_vehicle_file(vehicle) if vehicle else Task(),
+        """`vehicle`: a file or a `VEHICLE_PRESETS` name; `settings`: a file (None: not given)."""
+        vehicle_path = VEHICLE_PRESETS[vehicle] if vehicle in VEHICLE_PRESETS else vehicle
+        return cls(Path(vehicle_path) if vehicle_path else None, Path(settings) if settings else None,
+                   load_vehicle_file(vehicle_path) if vehicle_path else Task(),
                    load_settings_file(settings) if settings else Settings())
 
     def record(self) -> dict[str, Any]:
@@ -155,4 +165,4 @@ class UserFiles:
         return copies
 
 
-__all__ = ["Settings", "Task", "UserFiles", "load_settings_file", "load_vehicle_file"]
+__all__ = ["VEHICLE_PRESETS", "Settings", "Task", "UserFiles", "load_settings_file", "load_vehicle_file"]

@@ -91,3 +91,12 @@ def test_the_example_files_load():
     assert task.prediction_vehicle(1.0).mass_kg == 1150.0 and task.limits.max_steer_rate_radps == 0.8
     s = load_settings_file(root / "settings.toml")
     assert s.mppi_settings("c", 2600, 0).samples == 2048 and s.nlp.solver == "sqp-rti"
+
+
+def test_vehicle_presets(tmp_path):
+    from scenarios.user_files import UserFiles
+
+    assert UserFiles.load("plant-slope", None).vehicle_path is None  # the default, nothing replaced
+    ident = UserFiles.load("identified", None)
+    assert ident.vehicle_path.name == "identified.toml"
+    assert set(dict(ident.task.vehicle)) == {"cornering_stiffness_front_npr", "cornering_stiffness_rear_npr"}
