@@ -91,6 +91,9 @@ def test_the_example_files_load():
     assert task.prediction_vehicle(1.0).mass_kg == 1150.0 and task.limits.max_steer_rate_radps == 0.8
     s = load_settings_file(root / "settings.toml")
     assert s.mppi_settings("c", 2600, 0).samples == 2048 and s.nlp.solver == "sqp-rti"
+    from mmppi.nlp import NLPSettings
+
+    assert NLPSettings.from_toml(root / "nlp_45ms.toml").max_wall_time_s == 0.045
 
 
 def test_vehicle_presets(tmp_path):
