@@ -417,7 +417,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("campaign", help="several seeds per scenario and controller -> results.md")
     p.add_argument("--seeds", type=int, default=5, help="seeds per scenario and controller")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed (default: %(default)s)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default: %(default)s)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="Dask worker processes; 1: in this process (default: %(default)s)")
     p.add_argument("--setting", action="append", metavar="KEY=VALUE",
                    help="override an MPPISettings field of the sampling controllers (repeatable), "
                         "e.g. temperature=30")
