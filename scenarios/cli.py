@@ -138,16 +138,20 @@ def _user_files(args: argparse.Namespace):
     return UserFiles.load(getattr(args, "vehicle", None), getattr(args, "settings", None))
 
 
+def _nlp_for(args: argparse.Namespace, user):
+    """NLPSettings from --settings' [nlp] or --nlp-settings (not both), with --nlp-solver applied."""
+    if user.settings.nlp is None:
+        return _nlp_settings(args)
+    if args.nlp_settings:
+        raise ValueError("--settings has an [nlp] table and --nlp-settings is given too: use one of them")
+    return user.settings.nlp.replace(solver=args.nlp_solver) if args.nlp_solver else user.settings.nlp
+
+
 def _settings_for(args: argparse.Namespace, user) -> tuple:
     """(MPPISettings or None, NLPSettings) from --settings, --nlp-settings, --nlp-solver and the run flags."""
-    if user.settings.nlp is not None and args.nlp_settings:
-        raise ValueError("--settings has an [nlp] table and --nlp-settings is given too: use one of them")
-    nlp = user.settings.nlp or _nlp_settings(args)
-    if user.settings.nlp is not None and args.nlp_solver:
-        nlp = nlp.replace(solver=args.nlp_solver)
     mppi = (user.settings.mppi_settings(args.backend, args.samples, getattr(args, "seed", 0))
             if user.settings.mppi else None)
-    return mppi, nlp
+    return mppi, _nlp_for(args, user)
 
 
 def _nlp_settings(args: argparse.Namespace):
@@ -220,7 +224,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     user = _user_files(args)
     overrides = {**dict(user.settings.mppi), **_settings_overrides(args.setting)}
-    nlp = user.settings.nlp or _nlp_settings(args)
+    nlp = _nlp_for(args, user)
     out = _output_dir(args.out)
     user.copy_into(out)
     run_campaign(out, scenarios, tuple(_controllers(args.controllers)), args.seeds,

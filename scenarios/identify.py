@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-GRAVITY_MPS2 = 9.81
+from model.params import GRAVITY_MPS2
+
 #: quasi-steady: |dr/dt| below this [rad/s^2] and |dbeta/dt| below this [rad/s]
 STEADY_YAW_ACCEL, STEADY_SIDESLIP_RATE = 0.05, 0.01
 #: a ramp ends when the sideslip exceeds this [rad]

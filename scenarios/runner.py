@@ -110,8 +110,9 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
                              settings=settings, faults=faults, actuation=actuation, optimality=optimality,
                              task=task)
-    if user is not None and user.record():
-        result.summary["user_files"] = user.record()
+    files = user.record() if user is not None else {}
+    if files:
+        result.summary["user_files"] = files
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:

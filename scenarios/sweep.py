@@ -254,11 +254,13 @@ def done_cells(out_dir: Path) -> dict[str, dict[str, Any]]:
     return rows
 
 
-def write_table(out_dir: Path) -> Path:
-    """`runs.parquet` and `runs.csv` from every finished cell; the parquet path."""
+def write_table(out_dir: Path, done: dict[str, dict[str, Any]] | None = None) -> Path:
+    """`runs.parquet` and `runs.csv` from every finished cell (`done`, else read from `out_dir`); the
+    parquet path."""
     import pandas as pd
 
-    rows = [{k: v for k, v in row.items() if k != "summary"} for row in done_cells(out_dir).values()]
+    done = done_cells(out_dir) if done is None else done
+    rows = [{k: v for k, v in row.items() if k != "summary"} for row in done.values()]
     df = pd.DataFrame(rows)
     parquet = out_dir / "runs.parquet"
     tmp = parquet.with_suffix(".parquet.tmp")
@@ -313,8 +315,9 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
             finished(run_cell(cell, spec), k)
     elif todo:
         _run_on_dask(todo, spec, scheduler, workers, finished, say)
-    path = write_table(out_dir)
-    say(f"wrote {path} and {out_dir / 'runs.csv'} ({len(done_cells(out_dir))} rows)")
+    done = done_cells(out_dir)
+    path = write_table(out_dir, done)
+    say(f"wrote {path} and {out_dir / 'runs.csv'} ({len(done)} rows)")
     return path
 
 

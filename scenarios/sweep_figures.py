@@ -1,7 +1,7 @@
 """Success maps of a sweep (`mmppi plot-sweep DIR`), drawn from its tidy table `runs.parquet` / `runs.csv`.
 
 * `success.png`: per controller, the success rate over two axes; each cell annotated with k/n and the 95 %
-  Wilson interval (`scipy.stats.binomtest(...).proportion_ci(method="wilson")`), the 50 % contour of the
+  Wilson interval (`scenarios.campaign.wilson_interval`, the campaign tables' own), the 50 % contour of the
   safe region drawn where the grid is at least 2 x 2.
 * `difference.png`: the success rate of one controller minus another's (default: mmppi minus mppi).
 * `clearance.png`: per controller, the median minimum clearance [m] over the same axes.
@@ -38,10 +38,10 @@ def load_table(directory: Path) -> Any:
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
-    from scipy.stats import binomtest
+    """The 95 % Wilson interval of k successes in n runs (the same as the campaign tables')."""
+    from scenarios.campaign import wilson_interval
 
-    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(ci.low), float(ci.high)
+    return wilson_interval(int(k), int(n))
 
 
 def choose_axes(df: Any, x: str | None = None, y: str | None = None) -> tuple[str, str]:
