@@ -8,6 +8,8 @@ Knows nothing about vehicles. Public interface:
 - ``generate_rollout_sources(step_fn)`` / ``load_rollout(path, backend, dtype, horizon)``: write kernel
   sources once (needs CasADi), build evaluators from them later (no CasADi).
 
+Every evaluator satisfies ``RolloutEvaluator`` / ``MapEvaluator`` (``codegen.evaluator``).
+
 Backends: ``"c"`` (gcc, OpenMP + SIMD), ``"cuda"`` (CuPy/NVRTC), ``"casadi"`` (reference). ``import codegen``
 does not import CasADi or CuPy; each is imported when first needed.
 """
@@ -17,6 +19,7 @@ from codegen.arrays import RolloutResult
 from codegen.backend_cuda import CudaUnavailableError
 from codegen.build import CompileError, CompilerNotFoundError
 from codegen.emit import UnsupportedOpError
+from codegen.evaluator import MapEvaluator, RolloutEvaluator
 from codegen.sources import RolloutSources, generate_rollout_sources, read_rollout_sources
 
 __all__ = [
@@ -24,6 +27,8 @@ __all__ = [
     "CompileError",
     "CompilerNotFoundError",
     "CudaUnavailableError",
+    "MapEvaluator",
+    "RolloutEvaluator",
     "RolloutResult",
     "RolloutSources",
     "UnsupportedOpError",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
+from codegen.evaluator import MapEvaluator, RolloutEvaluator
 from codegen.ops import DTYPES
 from codegen.sources import RolloutSources, read_rollout_sources
 
@@ -18,7 +19,7 @@ def _check(backend: str, dtype: str) -> None:
         raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
 
 
-def compile(fn: Any, backend: str = "c", dtype: str = "float64", threads: int | None = None) -> Any:
+def compile(fn: Any, backend: str = "c", dtype: str = "float64", threads: int | None = None) -> MapEvaluator:
     """Batched evaluator of ``fn`` over a leading batch dimension.
 
     Args:
@@ -60,7 +61,7 @@ def compile_rollout(
     threads: int | None = None,
     parallelization: str = "serial",
     fast_math: bool = False,
-) -> Any:
+) -> RolloutEvaluator:
     """Rollout evaluator for a step function.
 
     Args:
@@ -96,7 +97,7 @@ def load_rollout(
     horizon: int = 50,
     threads: int | None = None,
     fast_math: bool = False,
-) -> Any:
+) -> RolloutEvaluator:
     """Rollout evaluator from pre-generated sources — no CasADi import.
 
     Args:
@@ -117,7 +118,7 @@ def load_rollout(
 def _from_sources(
     sources: RolloutSources, backend: str, dtype: str, horizon: int, threads: int | None,
     fast_math: bool = False,
-) -> Any:
+) -> RolloutEvaluator:
     text = sources.source(backend, dtype)
     if backend == "c":
         from codegen.backend_c import CRollout

@@ -12,17 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from codegen.arrays import (
-    RolloutResult,
-    check_groups_host,
-    check_map_args,
-    check_rollout_args,
-    map_outputs,
-    rollout_out,
-    shape_outputs,
-)
+from codegen.arrays import RolloutArgs, RolloutResult
 from codegen.build import build_shared_library
 from codegen.emit import Signature
+from codegen.evaluator import MapBase, RolloutBase
 
 _P = ctypes.c_void_p
 
@@ -31,7 +24,7 @@ def _ptr(a: np.ndarray | None) -> int | None:
     return None if a is None else a.ctypes.data
 
 
-class CRollout:
+class CRollout(RolloutBase):
     """Rollout evaluator over a compiled C kernel (see ``codegen.kernels`` for semantics and layouts).
 
     Args:
@@ -56,29 +49,7 @@ class CRollout:
         fn.restype = None
         self._fn = fn
 
-    def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
-        """Output buffers for ``samples`` samples, to pass as ``out=`` on every call."""
-        return rollout_out(np, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u, want_traj)
-
-    def __call__(
-        self,
-        x0: Any,
-        u_mean: Any,
-        eps: Any,
-        group: Any,
-        p: Any,
-        u_lo: Any,
-        u_hi: Any,
-        want_u: bool = False,
-        want_traj: bool = False,
-        out: RolloutResult | None = None,
-    ) -> RolloutResult:
-        """Roll out K samples; shapes as in ``codegen.kernels``. Returns ``out`` (filled) or new arrays."""
-        a = check_rollout_args(
-            np, self.dtype, self.nx, self.nu, self.np, self.horizon, x0, u_mean, eps, group, p, u_lo, u_hi
-        )
-        check_groups_host(a.group, a.groups)
-        res = rollout_out(np, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u, want_traj)
+    def _run(self, a: RolloutArgs, res: RolloutResult, **launch: Any) -> None:
         self._fn(
             a.samples,
             self.horizon,
@@ -95,10 +66,9 @@ class CRollout:
             _ptr(res.traj),
             self.threads or 0,
         )
-        return res
 
 
-class CMap:
+class CMap(MapBase):
     """Batched evaluation of a function over N samples with a compiled C kernel.
 
     Args:
@@ -121,9 +91,5 @@ class CMap:
         fn.restype = None
         self._fn = fn
 
-    def __call__(self, *inputs: Any, out: list[np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
-        """Evaluate on inputs of shape (N, *input_shape); return outputs of shape (N, *output_shape)."""
-        n, flat = check_map_args(np, self.signature, self.dtype, inputs)
-        bufs = map_outputs(np, self.signature, self.dtype, n, out)
+    def _run(self, n: int, flat: list[Any], bufs: list[Any]) -> None:
         self._fn(n, *[_ptr(a) for a in flat], *[_ptr(b) for b in bufs], self.threads or 0)
-        return shape_outputs(self.signature, bufs)

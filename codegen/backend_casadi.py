@@ -16,16 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from codegen.arrays import (
-    RolloutResult,
-    check_groups_host,
-    check_map_args,
-    check_rollout_args,
-    map_outputs,
-    rollout_out,
-    shape_outputs,
-)
+from codegen.arrays import RolloutArgs, RolloutResult
 from codegen.emit import as_sx_function, signature
+from codegen.evaluator import MapBase, RolloutBase
 from codegen.kernels import check_step_signature
 
 
@@ -58,7 +51,7 @@ def rollout_function(step_fn: Any, horizon: int) -> Any:
     )
 
 
-class CasadiRollout:
+class CasadiRollout(RolloutBase):
     """Rollout evaluator using CasADi (same call and result as the compiled backends).
 
     Args:
@@ -96,9 +89,6 @@ class CasadiRollout:
                 self._mapped[samples] = self.function.map(samples, self.parallelization, self.threads)
         return self._mapped[samples]
 
-    def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
-        return rollout_out(np, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u, want_traj)
-
     def pack(self, a: Any) -> list[np.ndarray]:
         """Validated ``RolloutArgs`` → the mapped function's float64 inputs."""
         k, t, nu = a.samples, self.horizon, self.nu
@@ -110,38 +100,18 @@ class CasadiRollout:
         p = a.p.astype(np.float64)[a.group].T
         return [a.x0.astype(np.float64), u, p, a.u_lo.astype(np.float64), a.u_hi.astype(np.float64)]
 
-    def __call__(
-        self,
-        x0: Any,
-        u_mean: Any,
-        eps: Any,
-        group: Any,
-        p: Any,
-        u_lo: Any,
-        u_hi: Any,
-        want_u: bool = False,
-        want_traj: bool = False,
-        out: RolloutResult | None = None,
-    ) -> RolloutResult:
-        a = check_rollout_args(
-            np, self.dtype, self.nx, self.nu, self.np, self.horizon, x0, u_mean, eps, group, p, u_lo, u_hi
-        )
-        check_groups_host(a.group, a.groups)
-        res = rollout_out(np, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u, want_traj)
+    def _run(self, a: RolloutArgs, res: RolloutResult, **launch: Any) -> None:
         k, t = a.samples, self.horizon
-        if k == 0:
-            return res
         cost, used, states = self.mapped(k)(*self.pack(a))
         res.cost[:] = np.asarray(cost).reshape(k)
-        if want_u:
+        if res.u_used is not None:
             res.u_used[:] = np.asarray(used).reshape(self.nu, k, t).transpose(2, 0, 1)
-        if want_traj:
+        if res.traj is not None:
             res.traj[0] = a.x0[:, None]
             res.traj[1:] = np.asarray(states).reshape(self.nx, k, t).transpose(2, 0, 1)
-        return res
 
 
-class CasadiMap:
+class CasadiMap(MapBase):
     """Batched evaluation with ``fn.map(N)`` (same call and result as ``codegen.backend_c.CMap``)."""
 
     backend = "casadi"
@@ -152,18 +122,16 @@ class CasadiMap:
         self.dtype = dtype
         self._mapped: dict[int, Any] = {}
 
-    def __call__(self, *inputs: Any, out: list[np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
-        n, flat = check_map_args(np, self.signature, "float64", inputs)
-        bufs = map_outputs(np, self.signature, self.dtype, n, out)
-        if n == 0:
-            return shape_outputs(self.signature, bufs)
-        if n not in self._mapped:
-            self._mapped[n] = self.function.map(n)
+    input_dtype = "float64"  # CasADi computes in float64 whatever the output dtype
+
+    def _run(self, n: int, flat: list[Any], bufs: list[Any]) -> None:
         import casadi as ca
 
+        if n not in self._mapped:
+            self._mapped[n] = self.function.map(n)
         args = []
         for io, a in zip(self.signature.inputs, flat, strict=True):
-            # (N, numel) → nrow x (N*ncol): map stacks the samples' columns side by side.
+            # (N, numel) -> nrow x (N*ncol): map stacks the samples' columns side by side.
             dense = a.reshape(n, io.ncol, io.nrow).transpose(2, 0, 1).reshape(io.nrow, n * io.ncol)
             args.append(ca.DM(dense))
         res = self._mapped[n](*args)
@@ -171,4 +139,3 @@ class CasadiMap:
         for io, r, b in zip(self.signature.outputs, res, bufs, strict=True):
             dense = np.asarray(ca.densify(r)).reshape(io.nrow, n, io.ncol)
             b[:] = dense.transpose(1, 2, 0).reshape(n, io.numel)
-        return shape_outputs(self.signature, bufs)

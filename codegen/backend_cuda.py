@@ -12,16 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from codegen.arrays import (
-    RolloutResult,
-    check_map_args,
-    check_rollout_args,
-    map_outputs,
-    rollout_out,
-    shape_outputs,
-)
+from codegen.arrays import RolloutArgs, RolloutResult
 from codegen.build import CompileError, atomic_write, cache_dir, source_hash
 from codegen.emit import Signature
+from codegen.evaluator import MapBase, RolloutBase
 
 #: NVRTC options. No fast-math by default: it flushes denormals and approximates sin/exp, and the results
 #: must match the C backend and CasADi.
@@ -54,8 +48,9 @@ def require_cupy() -> Any:
     return cupy
 
 
-def load_module(source: str, kernel: str, stem: str, fast_math: bool = False) -> Any:
-    """Compile ``source`` with NVRTC and return CuPy function ``kernel``.
+def load_module(source: str, kernel: str | tuple[str, ...], stem: str, fast_math: bool = False) -> Any:
+    """Compile ``source`` with NVRTC and return its CuPy function ``kernel`` (a tuple of names: a tuple of
+    functions of the one module).
 
     The source is also written to the build cache so that a compile error can name a file to look at.
     CuPy keeps its own on-disk cache of compiled modules (keyed by source and options).
@@ -67,11 +62,13 @@ def load_module(source: str, kernel: str, stem: str, fast_math: bool = False) ->
     try:
         options = NVRTC_OPTIONS + (FAST_MATH_OPTIONS if fast_math else ())
         module = cupy.RawModule(code=source, options=options)
-        return module.get_function(kernel)
+        if isinstance(kernel, str):
+            return module.get_function(kernel)
+        return tuple(module.get_function(k) for k in kernel)
     except Exception as err:
         if type(err).__name__ != "CompileException":
             raise
-        raise CompileError(f"NVRTC failed to compile generated source {path}:\n{err}") from err
+        raise CompileError(f"NVRTC failed to compile CUDA source {path}:\n{err}") from err
 
 
 def _grid(n: int, threads: int | None) -> tuple[tuple[int], tuple[int]]:
@@ -82,7 +79,7 @@ def _grid(n: int, threads: int | None) -> tuple[tuple[int], tuple[int]]:
     return ((max(1, -(-n // threads)),), (threads,))
 
 
-class CudaRollout:
+class CudaRollout(RolloutBase):
     """Rollout evaluator over a CUDA kernel (see ``codegen.kernels`` for semantics and layouts).
 
     Args:
@@ -95,46 +92,21 @@ class CudaRollout:
     """
 
     backend = "cuda"
+    check_groups = False  # a host check would cost a device-to-host copy; the kernel writes NaN instead
 
     def __init__(
         self, source: str, spec: dict[str, Any], dtype: str, horizon: int, block_threads: int | None = None,
         fast_math: bool = False,
     ):
-        self.cupy = require_cupy()
+        self.cupy = self.xp = require_cupy()
         self.spec, self.dtype, self.horizon, self.block_threads = spec, dtype, int(horizon), block_threads
         self.nx, self.nu, self.np = spec["nx"], spec["nu"], spec["np"]
         self.fast_math = bool(fast_math)
         self._kernel = load_module(source, f"{spec['kernel']}_rollout", f"{spec['kernel']}_rollout_{dtype}",
                                    self.fast_math)
 
-    def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
-        """Device output buffers for ``samples`` samples, to pass as ``out=`` on every call."""
-        return rollout_out(
-            self.cupy, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u, want_traj
-        )
-
-    def __call__(
-        self,
-        x0: Any,
-        u_mean: Any,
-        eps: Any,
-        group: Any,
-        p: Any,
-        u_lo: Any,
-        u_hi: Any,
-        want_u: bool = False,
-        want_traj: bool = False,
-        out: RolloutResult | None = None,
-        stream: Any = None,
-    ) -> RolloutResult:
-        """Roll out K samples on the device (asynchronous on ``stream``, default: current stream)."""
-        cp = self.cupy
-        a = check_rollout_args(
-            cp, self.dtype, self.nx, self.nu, self.np, self.horizon, x0, u_mean, eps, group, p, u_lo, u_hi
-        )
-        res = rollout_out(cp, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u, want_traj)
-        if a.samples == 0:
-            return res
+    def _run(self, a: RolloutArgs, res: RolloutResult, stream: Any = None) -> None:
+        """Launch on ``stream`` (default: the current stream); asynchronous, no host round trip."""
         null = np.uintp(0)
         args = (
             np.int64(a.samples),
@@ -153,10 +125,9 @@ class CudaRollout:
         )
         grid, block = _grid(a.samples, self.block_threads)
         self._kernel(grid, block, args, stream=stream)
-        return res
 
 
-class CudaMap:
+class CudaMap(MapBase):
     """Batched evaluation of a function on the device, one thread per row (inputs (N, *shape))."""
 
     backend = "cuda"
@@ -164,16 +135,11 @@ class CudaMap:
     def __init__(self, source: str, sig: Signature, dtype: str):
         from codegen.kernels import c_identifier
 
-        self.cupy = require_cupy()
+        self.cupy = self.xp = require_cupy()
         self.signature, self.dtype = sig, dtype
         name = c_identifier(sig.name)
         self._kernel = load_module(source, f"{name}_map", f"{name}_map_{dtype}")
 
-    def __call__(self, *inputs: Any, out: list[Any] | None = None) -> tuple[Any, ...]:
-        cp = self.cupy
-        n, flat = check_map_args(cp, self.signature, self.dtype, inputs)
-        bufs = map_outputs(cp, self.signature, self.dtype, n, out)
-        if n:
-            grid, block = _grid(n, None)
-            self._kernel(grid, block, (np.int64(n), *flat, *bufs))
-        return shape_outputs(self.signature, bufs)
+    def _run(self, n: int, flat: list[Any], bufs: list[Any]) -> None:
+        grid, block = _grid(n, None)
+        self._kernel(grid, block, (np.int64(n), *flat, *bufs))

@@ -56,7 +56,8 @@ from mmppi.plan import ModeResult, ModeStats, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import MPPISettings
 from mmppi.task import ControllerTask
-from mmppi.weights import GpuModeWeights, block_stats, mode_shares, overall_ess, temperature
+from mmppi.weights import mode_shares, overall_ess, temperature
+from mmppi.workspace import RolloutWorkspace
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX, Input
@@ -112,16 +113,7 @@ class _SamplingController:
         self.p_safety_weights = safety_weights(self.task.weights)
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
                                                  s.n_path_segments, s.threads, s.cuda_fast_math)
-        self.xp = np
-        if s.backend == "cuda":
-            import cupy as cp
-
-            self.xp = cp
-        self.u_lo, self.u_hi = self._dev(-self.task.rate_limits), self._dev(self.task.rate_limits)
         self.sigma = np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])
-        self._groups: dict[tuple[int, ...], Any] = {}
-        self._gpu_weights: GpuModeWeights | None = None
-        self._plot_cache: dict[tuple[int, ...], np.ndarray] = {}
         self._warned: set[str] = set()
         self.activation = ModeActivation(s.tcpa_threshold_s, s.dcpa_gate, s.dt_s)
         self.reset()
@@ -144,10 +136,6 @@ class _SamplingController:
         return self.task.layout
 
     # --- small helpers ----------------------------------------------------------------------------
-    def _dev(self, a: np.ndarray) -> Any:
-        """Host array -> evaluator dtype on the evaluator's device."""
-        return self.xp.asarray(np.ascontiguousarray(a, dtype=self.settings.dtype))
-
     @staticmethod
     def _host(a: Any) -> np.ndarray:
         return a.get() if hasattr(a, "get") else np.asarray(a)
@@ -163,11 +151,6 @@ class _SamplingController:
         """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration)."""
         return shifted(self.u_last) if self._shift else self.u_last.copy()
 
-    def _group_index(self, counts: tuple[int, ...]) -> Any:
-        if counts not in self._groups:
-            self._groups[counts] = self.xp.asarray(np.repeat(np.arange(len(counts), dtype=np.int32), counts))
-        return self._groups[counts]
-
     def _fallback(self, x: np.ndarray, why: str, t0: float) -> Plan:
         """Maximum braking with the steering held, flagged; the next prior is that braking sequence."""
         u = self.task.braking_sequence(x, self.settings.horizon)
@@ -178,95 +161,20 @@ class _SamplingController:
                     modes=(), selected="fallback", rollouts=empty, rollout_modes=np.zeros(0, int),
                     fallback=True, status=why, timings_ms={"total": 1e3 * (time.perf_counter() - t0)})
 
-    def _p_row(self, p: np.ndarray, weights: CostWeights) -> np.ndarray:
-        return self.layout.with_weights(p, weights)
-
-    # --- the sampling core --------------------------------------------------------------------------
-    def _sample_and_roll(self, x: np.ndarray, means: list[np.ndarray], p_rows: np.ndarray, counts: list[int],
-                         timings: dict[str, float]) -> Any:
-        """Perturb every mode block around its mean and roll all K samples out in one evaluator call."""
-        t = time.perf_counter()
-        eps = self.sampler.sample(counts, out=self._eps)
-        if self.zero_noise:
-            eps[:, :, np.cumsum([0, *counts[:-1]])] = 0
-        timings["sample"] = 1e3 * (time.perf_counter() - t)
-        t = time.perf_counter()
-        res = self.ev(self._dev(x), self._dev(np.stack(means)), eps, self._group_index(tuple(counts)),
-                      self._dev(p_rows), self.u_lo, self.u_hi, want_u=True, out=self._out)
-        if self.xp is not np:
-            self.xp.cuda.get_current_stream().synchronize()
-        timings["rollout"] = 1e3 * (time.perf_counter() - t)
-        return res
-
+    # --- the sampling core (`mmppi.workspace`) ------------------------------------------------------
     def _temperature(self, costs: Any) -> float:
         s = self.settings
         return temperature(costs, s.temperature_rule, s.temperature, s.elite_fraction, s.spread_scale)
 
-    def _weigh(self, res: Any, names: list[str], counts: list[int], lam: float,
-               timings: dict[str, float]) -> list[ModeStats | None]:
-        """Per mode block: its weights' statistics and weighted mean (None: every cost non-finite)."""
-        t = time.perf_counter()
-        T, K = self.settings.horizon, self.settings.samples
-        u_flat = res.u_used.reshape(T * NU, K)
-        bounds = np.cumsum([0, *counts])
-        slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-        out: list[ModeStats | None] = []
-        if self.xp is not np:  # two fused kernels and one copy instead of a dozen small ones and syncs
-            if self._gpu_weights is None:
-                self._gpu_weights = GpuModeWeights(self.settings.dtype)
-            _, rho, log_eta, ess, means = self._gpu_weights(res.cost, counts, lam, u_flat)
-            for i, (name, sl) in enumerate(zip(names, slices, strict=True)):
-                out.append(ModeStats(name, sl, float(rho[i]), float(log_eta[i]), float(ess[i]),
-                                     means[i].reshape(T, NU)) if np.isfinite(rho[i]) else None)
-        else:
-            for name, sl in zip(names, slices, strict=True):
-                stats = block_stats(res.cost[sl], lam)
-                if stats is None:
-                    out.append(None)
-                    continue
-                w, rho, log_eta, ess = stats
-                out.append(ModeStats(name, sl, rho, log_eta, ess, (u_flat[:, sl] @ w).reshape(T, NU)))
-        timings["weights"] = 1e3 * (time.perf_counter() - t)
-        return out
-
-    def _reroll(self, x: np.ndarray, seqs: np.ndarray, p_rows: np.ndarray, plot_u: Any = None):
-        """Noise-free rollouts of `seqs` (n, T, nu), sequence i under parameter row p_rows[i], plus the plot
-        samples' applied inputs (T, nu, n_plot) under p_rows[0].
-
-        Returns (costs (n,), trajectories (n, T+1, nx), plot trajectories (n_plot, T+1, nx)), on the host.
-        """
-        xp, T = self.xp, self.settings.horizon
-        n_seq = len(seqs)
-        n_plot = 0 if plot_u is None else int(plot_u.shape[2])
-        means = self._dev(np.concatenate([np.asarray(seqs, float), np.zeros((1, T, NU))]))
-        eps = xp.zeros((T, NU, n_seq + n_plot), dtype=self.settings.dtype)
-        if n_plot:
-            eps[:, :, n_seq:] = plot_u
-        group = xp.asarray(np.r_[np.arange(n_seq), np.full(n_plot, n_seq)].astype(np.int32))
-        rows = self._dev(np.concatenate([p_rows, p_rows[:1]]))
-        res = self.ev(self._dev(x), means, eps, group, rows, self.u_lo, self.u_hi, want_traj=True)
-        cost = self._host(res.cost).astype(float)
-        traj = np.moveaxis(self._host(res.traj).astype(float), 2, 0)  # (n, T+1, nx)
-        return cost[:n_seq], traj[:n_seq], traj[n_seq:]
-
-    def _plot_samples(self, res: Any, counts: list[int]) -> tuple[Any, np.ndarray]:
-        """(applied inputs (T, nu, n) of a few samples per block, each one's block index)."""
-        key = tuple(counts)
-        if key not in self._plot_cache:
-            idx, blocks, start = [], [], 0
-            for b, n in enumerate(counts):
-                k = min(self.settings.plot_rollouts, n)
-                idx.append(start + np.linspace(0, n - 1, k).astype(int) if k else np.zeros(0, int))
-                blocks.append(np.full(k, b))
-                start += n
-            self._plot_cache[key] = (np.concatenate(idx), np.concatenate(blocks))
-        idx, blocks = self._plot_cache[key]
-        return res.u_used[:, :, self.xp.asarray(idx)], blocks
-
     def _alloc(self, sampler: Any) -> None:
+        """The workspace: each mode's cost variant in its sample rows, nominal and safety re-roll rows."""
+        s = self.settings
         self.sampler = sampler
-        self._eps = sampler.empty(self.settings.samples)
-        self._out = self.ev.alloc(self.settings.samples, want_u=True) if hasattr(self.ev, "alloc") else None
+        self.ws = RolloutWorkspace(
+            self.ev, sampler, self.layout, {m: self.mode_weights[m].values() for m in MODES},
+            {"nominal": self.task.weights.values(), "safety": self.p_safety_weights.values()},
+            s.samples, s.horizon, -self.task.rate_limits, self.task.rate_limits, s.plot_rollouts,
+            reroll_slots=len(MODES) + 1)
 
     def step(self, x: np.ndarray, obstacles: Any = (), path: ReferencePath | None = None,
              v_ref_mps: float | None = None, shift: bool = True) -> Plan:
@@ -330,15 +238,15 @@ class MPPI(_SamplingController):
         p, obs = self.task.params(x, obstacles, path, v_ref_mps)
         encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
         counts = [s.samples]
-        res = self._sample_and_roll(x, [self.prior()], p[None, :], counts, timings)
-        lam = self._temperature(res.cost)
-        (stats,) = self._weigh(res, ["prior"], counts, lam, timings)
+        self.ws.load(x, p, {"prior": self.prior()})
+        (stats,), lam = self.ws.sample_and_weigh(["prior"], counts, self.zero_noise, self._temperature,
+                                                 timings)
         if stats is None:
             return self._fallback(x, "every rollout cost is non-finite", t0)
         t = time.perf_counter()
         mean = self._host(stats.mean).astype(float)
-        plot_u, blocks = self._plot_samples(res, counts)
-        cost, traj, plot = self._reroll(x, mean[None], p[None, :], plot_u)
+        plot_u, blocks = self.ws.plot_samples(["prior"], counts)
+        cost, traj, plot = self.ws.reroll(mean[None], ["nominal"], plot_u)
         timings["reroll"] = 1e3 * (time.perf_counter() - t)
         mode = ModeResult("prior", True, counts[0], mean, traj[0], stats.rho, 1.0, stats.ess,
                           nominal_cost=float(cost[0]))
@@ -395,19 +303,17 @@ class MultiModalMPPI(_SamplingController):
         names = [m for m in MODES if m in means]
         counts_all = s.mode_counts(tuple(m in means for m in MODES))
         counts = [counts_all[MODES.index(m)] for m in names]
-        p_rows = np.stack([self._p_row(p, self.mode_weights[m]) for m in names])
-        res = self._sample_and_roll(x, [means[m] for m in names], p_rows, counts, timings)
-        lam = self._temperature(res.cost)
-        stats = self._weigh(res, names, counts, lam, timings)
+        self.ws.load(x, p, means)
+        stats, lam = self.ws.sample_and_weigh(names, counts, self.zero_noise, self._temperature, timings)
         ok = [st for st in stats if st is not None]
         if not ok:
             return self._fallback(x, "every rollout cost is non-finite", t0)
         t = time.perf_counter()
-        plot_u, blocks = self._plot_samples(res, counts)
+        plot_u, blocks = self.ws.plot_samples(names, counts)
         plot_modes = np.array([MODES.index(names[b]) for b in blocks], dtype=int)
-        means_h = self._host(self.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all modes
+        means_h = self._host(self.ws.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all modes
         combine = self._combine_paper if s.combination == "paper" else self._combine_nominal_reroll
-        u_plan, x_plan, plan_cost, shares, costs, trajs, plot, guard = combine(x, p, ok, means_h, lam, plot_u)
+        u_plan, x_plan, plan_cost, shares, costs, trajs, plot, guard = combine(ok, means_h, lam, plot_u)
         timings["combine"] = 1e3 * (time.perf_counter() - t)
         by_name = {st.name: i for i, st in enumerate(ok)}
         results = []
@@ -426,23 +332,22 @@ class MultiModalMPPI(_SamplingController):
         return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
                             t0, encounter, lam, ess, guard)
 
-    def _reroll_scored(self, x, seqs: np.ndarray, p: np.ndarray, plot_u: Any):
-        """Each sequence re-rolled under the nominal and under the safety weights: (nominal costs (n,), safety
-        costs (n,), trajectories (n, T+1, nx), plot trajectories)."""
+    def _reroll_scored(self, seqs: np.ndarray, plot_u: Any):
+        """Each sequence re-rolled from the loaded state under the nominal and under the safety weights:
+        (nominal costs (n,), safety costs (n,), trajectories (n, T+1, nx), plot trajectories)."""
         n = len(seqs)
-        rows = np.concatenate([np.repeat(p[None, :], n, 0),
-                               np.repeat(self._p_row(p, self.p_safety_weights)[None, :], n, 0)])
-        cost, traj, plot = self._reroll(x, np.concatenate([seqs, seqs]), rows, plot_u)
+        roles = ["nominal"] * n + ["safety"] * n
+        cost, traj, plot = self.ws.reroll(np.concatenate([seqs, seqs]), roles, plot_u)
         return cost[:n], cost[n:], traj[:n], plot
 
-    def _combine_paper(self, x, p, ok: list[ModeStats], means_h: np.ndarray, lam: float, plot_u: Any):
+    def _combine_paper(self, ok: list[ModeStats], means_h: np.ndarray, lam: float, plot_u: Any):
         """One softmax over all samples (shares a_m), the blend sum_m a_m ubar_m, and the safety guard."""
         s = self.settings
         shares = mode_shares([st.rho for st in ok], [st.log_eta for st in ok], lam)
         blend = np.tensordot(shares, means_h, axes=1)
         seqs = np.concatenate([blend[None], means_h])
         n = len(seqs)
-        nominal, safety, traj, plot = self._reroll_scored(x, seqs, p, plot_u)
+        nominal, safety, traj, plot = self._reroll_scored(seqs, plot_u)
         # candidates: the blend first, then the mode means by share; the first one that is safe enough wins
         order = [0, *(1 + np.argsort(-shares, kind="stable"))]
         finite = np.where(np.isfinite(safety), safety, np.inf)
@@ -451,12 +356,12 @@ class MultiModalMPPI(_SamplingController):
         costs = {"nominal": nominal[1:], "safety": safety[1:]}
         return seqs[pick], traj[pick], float(nominal[pick]), shares, costs, traj[1:n], plot, guard
 
-    def _combine_nominal_reroll(self, x, p, ok: list[ModeStats], means_h: np.ndarray, lam: float,
+    def _combine_nominal_reroll(self, ok: list[ModeStats], means_h: np.ndarray, lam: float,
                                 plot_u: Any):
         """Ablation: re-roll the mode means under the nominal weights and blend them by those costs."""
         s = self.settings
         n = len(means_h)
-        raw_nominal, safety, traj, plot = self._reroll_scored(x, means_h, p, plot_u)
+        raw_nominal, safety, traj, plot = self._reroll_scored(means_h, plot_u)
         nominal = np.where(np.isfinite(raw_nominal), raw_nominal, np.inf)
         if not np.isfinite(nominal).any():
             raise FloatingPointError("every mode mean has a non-finite cost")
@@ -466,7 +371,7 @@ class MultiModalMPPI(_SamplingController):
         u_plan, x_plan, plan_cost = means_h[best], traj[best], float(nominal[best])
         if n > 1 and alpha.max() < 1.0 - 1e-9:
             blend = np.tensordot(alpha, means_h, axes=1)
-            b_cost, b_traj, _ = self._reroll(x, blend[None], p[None, :])
+            b_cost, b_traj, _ = self.ws.reroll(blend[None], ["nominal"])
             if np.isfinite(b_cost[0]) and b_cost[0] <= plan_cost:
                 u_plan, x_plan, plan_cost = blend, b_traj[0], float(b_cost[0])
         costs = {"nominal": raw_nominal, "safety": safety}

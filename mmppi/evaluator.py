@@ -9,7 +9,10 @@ from __future__ import annotations
 
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from codegen import RolloutEvaluator
 
 GENERATED_DIR = Path(__file__).with_name("generated")
 
@@ -45,7 +48,8 @@ def generate_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
 
 @cache
 def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int = 50, n_obstacles: int = 2,
-                      n_path_segments: int = 4, threads: int = 0, fast_math: bool = False) -> Any:
+                      n_path_segments: int = 4, threads: int = 0,
+                      fast_math: bool = False) -> RolloutEvaluator:
     """Rollout evaluator `ev(x0, u_mean, eps, group, p, u_lo, u_hi, want_u, want_traj, out)` (see codegen).
 
     Cached per configuration: building a kernel takes seconds, calling it microseconds.

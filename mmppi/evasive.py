@@ -152,7 +152,8 @@ def swerve_inputs(x: np.ndarray, swerve: Swerve, veh: VehicleParams, lim: Limits
     yaw_rate = np.diff(psi_rel) / dt_s  # r over each step
     # first-order inversion of the yaw lag tau = m v / (C_f + C_r): command r + tau r', r' from the previous
     # step's rate (the car's current one before the first)
-    tau = np.array([yaw_lag_s(veh, vk) for vk in v])
+    tau = veh.mass_kg * np.maximum(v, 1.0) / (veh.cornering_stiffness_front_npr
+                                              + veh.cornering_stiffness_rear_npr)  # yaw_lag_s, vectorised
     kick = tau * np.diff(np.r_[float(x[State.R]), yaw_rate]) / dt_s
     L = veh.wheelbase_m
     k_us = veh.mass_kg * (veh.lr_m / veh.cornering_stiffness_front_npr

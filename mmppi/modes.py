@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -84,11 +85,13 @@ def collision_distance_m(obstacles: np.ndarray, veh: VehicleParams, lim: Limits)
     return ego_reach_m(veh) + np.asarray(obstacles, float).reshape(-1, 5)[:, 4] + lim.safe_dist_obstacle_m
 
 
-def on_collision_course(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim: Limits) -> np.ndarray:
+def on_collision_course(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim: Limits,
+                        approach: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(n,) bool: approaching with a DCPA below the collision distance, or, at rest relative to the ego,
-    ahead of it and within the collision distance of its line of travel."""
+    ahead of it and within the collision distance of its line of travel. `approach`: `closest_approach`'s
+    result when the caller has it already."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
-    t, d = closest_approach(x, obs)
+    t, d = closest_approach(x, obs) if approach is None else approach
     near = collision_distance_m(obs, veh, lim)
     heading = np.array([math.cos(x[State.PSI]), math.sin(x[State.PSI])])
     p_rel = obs[:, 0:2] - np.array([x[State.X], x[State.Y]])
@@ -99,23 +102,33 @@ def on_collision_course(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams
     return np.where(at_rest, ahead & (lateral < near), (t > 0) & (d < near))
 
 
-def _critical_order(x: np.ndarray, obs: np.ndarray, veh: VehicleParams, lim: Limits) -> np.ndarray:
-    """Obstacle rows most critical first: approaching possible collisions, then by TCPA, then by DCPA."""
-    t, d = closest_approach(x, obs)
-    possible = on_collision_course(x, obs, veh, lim)
+def _critical_order(x: np.ndarray, obs: np.ndarray, veh: VehicleParams, lim: Limits,
+                    assessed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Obstacle rows most critical first: approaching possible collisions, then by TCPA, then by DCPA.
+    `assessed`: `_assess`'s result when the caller has it already."""
+    t, d, possible = _assess(x, obs, veh, lim) if assessed is None else assessed
     return np.lexsort((d, np.where(t > 0, t, np.inf), ~possible))
 
 
+def _assess(x: np.ndarray, obs: np.ndarray, veh: VehicleParams,
+            lim: Limits) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(TCPA unclipped, DCPA, on a collision course) of every obstacle row, the approach computed once."""
+    t, d = closest_approach(x, obs)
+    return t, d, on_collision_course(x, obs, veh, lim, (t, d))
+
+
 def most_critical(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim: Limits,
-                  tcpa_threshold_s: float, dcpa_gate: bool = False) -> Encounter | None:
+                  tcpa_threshold_s: float, dcpa_gate: bool = False,
+                  assessed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Encounter | None:
     """The most critical obstacle (`_critical_order`), `critical` when some approaching obstacle has a TCPA
     below the threshold (with `dcpa_gate`: and a DCPA small enough for a collision); None without
     obstacles. No latching (`ModeActivation` adds it)."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     if len(obs) == 0:
         return None
-    t, d = closest_approach(x, obs)
-    i = int(_critical_order(x, obs, veh, lim)[0])
+    assessed = _assess(x, obs, veh, lim) if assessed is None else assessed
+    t, d, _ = assessed
+    i = int(_critical_order(x, obs, veh, lim, assessed)[0])
     within = (t > 0) & (t < tcpa_threshold_s)
     if dcpa_gate:
         within &= d < collision_distance_m(obs, veh, lim)
@@ -145,14 +158,15 @@ class ModeActivation:
         speed = math.hypot(x[State.VX], x[State.VY])
         self.slow_steps = self.slow_steps + 1 if speed < STOP_SPEED_MPS else 0
         stopped = self.slow_steps * self.dt_s >= STOP_HOLD_S
-        enc = most_critical(x, obs, veh, lim, self.tcpa_threshold_s, self.dcpa_gate)
-        if enc is None:
+        if len(obs) == 0:
             self.latched = False
             return None
+        assessed = _assess(x, obs, veh, lim)
+        enc = most_critical(x, obs, veh, lim, self.tcpa_threshold_s, self.dcpa_gate, assessed)
         if enc.critical and not stopped:
             self.latched = True
             return enc
-        if self.latched and not stopped and bool(on_collision_course(x, obs, veh, lim).any()):
+        if self.latched and not stopped and bool(assessed[2].any()):
             return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, True, "latched")
         self.latched = False
         return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, False)
@@ -198,6 +212,7 @@ def _axle_limit(share: float, load_arm_m: float, transfer_sign: float, veh: Vehi
     return s_mu * GRAVITY_MPS2 * load_arm_m / denom if denom > 0 else math.inf
 
 
+@lru_cache(maxsize=256)  # pure in its (frozen, hashable) arguments; called every control step
 def braking_limit_mps2(veh: VehicleParams, lim: Limits, lateral_mps2: float = 0.0) -> float:
     """Strongest deceleration (negative) within the actuator limit and both axles' friction margin, while
     cornering at `lateral_mps2`.

@@ -51,18 +51,21 @@ def _c_library(dtype: str) -> Any:
     lib = ctypes.CDLL(str(build_shared_library(source, f"mmppi_sampling_{dtype}")))
     real_p, u32_p = ctypes.POINTER(_CTYPE[dtype]), ctypes.POINTER(ctypes.c_uint32)
     i = ctypes.c_int
+    i32_p = ctypes.POINTER(ctypes.c_int32)
     lib.sobol_normal.argtypes = [u32_p, i, i, i, i, u32_p, real_p, real_p, i, i]
+    lib.sobol_normal_blocks.argtypes = [u32_p, i, i, i, i, i32_p, u32_p, real_p, real_p, i]
     lib.hash_normal.argtypes = [ctypes.c_uint32, i, i, i, real_p, real_p, i, i]
-    lib.sobol_normal.restype = lib.hash_normal.restype = None
+    lib.sobol_normal.restype = lib.sobol_normal_blocks.restype = lib.hash_normal.restype = None
     return lib
 
 
 @cache
-def _cuda_module(dtype: str) -> Any:
-    import cupy as cp
+def _cuda_kernels(dtype: str) -> dict[str, Any]:
+    from codegen.backend_cuda import load_module
 
     source = f"#define REAL {_CNAME[dtype]}\n" + (KERNEL_DIR / "sampling.cu").read_text()
-    return cp.RawModule(code=source, options=("-std=c++17",))
+    names = ("sobol_normal", "hash_normal")
+    return dict(zip(names, load_module(source, names, f"mmppi_sampling_{dtype}"), strict=True))
 
 
 def _ptr(a: np.ndarray, ctype: Any) -> Any:
@@ -97,13 +100,17 @@ class _Sampler:
     def empty(self, samples: int) -> Any:
         return self.xp.empty((self.horizon, self.nu, samples), dtype=self.dtype)
 
-    def sample(self, counts: list[int], out: Any | None = None) -> Any:
-        """Fill (T, nu, sum(counts)) with perturbations; block g (counts[g] columns) is one mode."""
+    def _out(self, counts: list[int], out: Any | None) -> Any:
         total = int(sum(counts))
         out = self.empty(total) if out is None else out
         if out.shape != (self.horizon, self.nu, total) or str(out.dtype) != self.dtype:
             raise ValueError(f"out must be {self.dtype} of shape {(self.horizon, self.nu, total)}, "
                              f"got {out.dtype} {out.shape}")
+        return out
+
+    def sample(self, counts: list[int], out: Any | None = None) -> Any:
+        """Fill (T, nu, sum(counts)) with perturbations; block g (counts[g] columns) is one mode."""
+        out = self._out(counts, out)
         col = 0
         extra = self._prepare(len(counts))
         for g, n in enumerate(counts):
@@ -129,6 +136,22 @@ class SobolSampler(_Sampler):
         base = sobol_base(self.dim, self.n_base, seed)
         self.base = self.xp.asarray(base)
 
+    def sample(self, counts: list[int], out: Any | None = None) -> Any:
+        """As `_Sampler.sample`; on the c backend all blocks in one call."""
+        if self.backend != "c":
+            return super().sample(counts, out)
+        out = self._out(counts, out)
+        if max(counts, default=0) > self.n_base:
+            raise ValueError(f"{max(counts)} samples in one mode but the Sobol table holds {self.n_base} "
+                             "(raise max_block)")
+        shifts = self._prepare(len(counts))
+        n = np.ascontiguousarray(counts, dtype=np.int32)
+        _c_library(self.dtype).sobol_normal_blocks(
+            _ptr(self.base, ctypes.c_uint32), self.n_base, self.dim, self.nu, len(counts),
+            _ptr(n, ctypes.c_int32), _ptr(shifts, ctypes.c_uint32), _ptr(self.sigma, _CTYPE[self.dtype]),
+            _ptr(out, _CTYPE[self.dtype]), out.shape[2])
+        return out
+
     def _prepare(self, groups: int) -> Any:
         """Fresh digital shifts (groups, D): one draw and, on the GPU, one host-to-device copy per call."""
         shifts = self.rng.integers(0, 2**32, size=(groups, self.dim), dtype=np.uint32)
@@ -147,7 +170,7 @@ class SobolSampler(_Sampler):
         elif self.backend == "cuda":
             import cupy as cp
 
-            kernel = _cuda_module(self.dtype).get_function("sobol_normal")
+            kernel = _cuda_kernels(self.dtype)["sobol_normal"]
             block = 128
             kernel(((n + block - 1) // block, self.dim), (block,),
                    (self.base, np.int32(self.n_base), np.int32(self.dim), np.int32(self.nu), np.int32(n),
@@ -178,7 +201,7 @@ class GaussianSampler(_Sampler):
                                                _ptr(self.sigma, _CTYPE[self.dtype]),
                                                _ptr(out, _CTYPE[self.dtype]), K, col0)
         elif self.backend == "cuda":
-            kernel = _cuda_module(self.dtype).get_function("hash_normal")
+            kernel = _cuda_kernels(self.dtype)["hash_normal"]
             block = 128
             kernel(((n + block - 1) // block, self.dim), (block,),
                    (key, np.int32(self.dim), np.int32(self.nu), np.int32(n), self.sigma, out,

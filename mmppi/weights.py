@@ -107,6 +107,56 @@ def _xp(a: Any) -> Any:
     return cp
 
 
+class CpuModeWeights:
+    """All blocks' weights, rho, log eta, ESS and weighted means in one C call (`mmppi/kernels/weights.c`);
+    same definitions and results as `block_stats` and `GpuModeWeights`."""
+
+    def __init__(self, dtype: str = "float32") -> None:
+        import ctypes
+
+        from codegen.build import build_shared_library
+
+        real = "float" if dtype == "float32" else "double"
+        source = f"#define REAL {real}\n" + (Path(__file__).with_name("kernels") / "weights.c").read_text()
+        self._lib = ctypes.CDLL(str(build_shared_library(source, f"mmppi_weights_{dtype}")))
+        p = ctypes.c_void_p
+        self._fn = self._lib.mode_weights
+        self._fn.argtypes = [p, p, ctypes.c_int, ctypes.c_double, p, ctypes.c_int, ctypes.c_long,
+                             p, p, p, p, p]
+        self._fn.restype = None
+        self.dtype = dtype
+        self._starts: dict[tuple[int, ...], np.ndarray] = {}
+        self._buffers: dict[tuple[int, int, int], tuple[np.ndarray, ...]] = {}
+
+    def __call__(self, costs: np.ndarray, counts: list[int], lam: float, u_flat: np.ndarray):
+        """(w (K,), rho (M,), log eta (M,), ess (M,), means (M, D)) for costs (K,) and inputs u_flat (D, K).
+
+        The returned arrays are reused by the next call with the same shapes: copy what must outlive it.
+        """
+        if not lam > 0:
+            raise ValueError(f"lambda = {lam}: must be > 0")
+        key = tuple(counts)
+        if key not in self._starts:
+            self._starts[key] = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        start, m = self._starts[key], len(counts)
+        costs = np.ascontiguousarray(costs, dtype=self.dtype)
+        u_flat = np.ascontiguousarray(u_flat, dtype=self.dtype)
+        d, k = u_flat.shape
+        if costs.shape != (k,) or int(start[-1]) != k:
+            raise ValueError(f"costs {costs.shape} and counts {counts} must both cover the K = {k} "
+                             "columns of u")
+        shape = (m, d, k)
+        if shape not in self._buffers:
+            self._buffers[shape] = (np.empty(k, self.dtype), np.empty(m), np.empty(m), np.empty(m),
+                                    np.empty((m, d), self.dtype))
+        w, rho, eta, ess, means = self._buffers[shape]
+        self._fn(costs.ctypes.data, start.ctypes.data, m, 1.0 / lam, u_flat.ctypes.data, d, k, w.ctypes.data,
+                 rho.ctypes.data, eta.ctypes.data, ess.ctypes.data, means.ctypes.data)
+        with np.errstate(divide="ignore"):
+            log_eta = np.log(eta)
+        return w, rho, log_eta, ess, means
+
+
 class GpuModeWeights:
     """All blocks' weights, rho, log eta, ESS and weighted means on the GPU in two launches and one copy.
 
@@ -118,10 +168,11 @@ class GpuModeWeights:
 
         self.cp, self.dtype = cp, dtype
         real = "float" if dtype == "float32" else "double"
+        from codegen.backend_cuda import load_module
+
         source = f"#define REAL {real}\n" + (Path(__file__).with_name("kernels") / "weights.cu").read_text()
-        module = cp.RawModule(code=source, options=("-std=c++17",))
-        self._weights = module.get_function("mode_weights")
-        self._means = module.get_function("weighted_means")
+        self._weights, self._means = load_module(source, ("mode_weights", "weighted_means"),
+                                                 f"mmppi_weights_{dtype}")
         self._starts: dict[tuple[int, ...], Any] = {}
 
     def __call__(self, costs: Any, counts: list[int], lam: float, u_flat: Any):

@@ -22,6 +22,7 @@ which is exact for lines (k = 0) and arcs alike and has no division by the curva
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -76,7 +77,9 @@ class ReferencePath:
 
     # --- numeric evaluation (plots, scenarios, tests) -----------------------------------------------
     def point(self, s_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, phi) at arc lengths s_m (numpy, vectorised)."""
+        """(x, y, phi) at arc lengths s_m (numpy, vectorised; a Python float gives floats, computed alike)."""
+        if isinstance(s_m, float | int):  # scalar fast path (every control step): plain floats
+            return self._point_scalar(float(s_m))
         s = np.asarray(s_m, dtype=float)
         idx = np.clip(np.searchsorted(self.segments[:, 0], s, side="right") - 1, 0, len(self.segments) - 1)
         s0, x0, y0, p0, k = (self.segments[idx, j] for j in range(5))
@@ -84,6 +87,15 @@ class ReferencePath:
         half = 0.5 * k * ds
         chord = ds * np.sinc(half / np.pi)
         return x0 + chord * np.cos(p0 + half), y0 + chord * np.sin(p0 + half), p0 + k * ds
+
+    def _point_scalar(self, s: float) -> tuple[float, float, float]:
+        starts = self.segments[:, 0].tolist()
+        i = min(max(bisect.bisect_right(starts, s) - 1, 0), len(starts) - 1)
+        s0, x0, y0, p0, k = self.segments[i].tolist()
+        ds = s - s0
+        half = 0.5 * k * ds
+        chord = ds * (math.sin(half) / half if half != 0.0 else 1.0)  # ds sinc(half / pi)
+        return x0 + chord * math.cos(p0 + half), y0 + chord * math.sin(p0 + half), p0 + k * ds
 
     def project(self, x_m: float, y_m: float, s_guess_m: float, window_m: float = 30.0) -> float:
         """Arc length of the path point closest to (x, y), searched within s_guess +- window [m]."""

@@ -52,8 +52,8 @@ class _OffsetEvaluator:
     def __init__(self, ev, offsets):
         self.ev, self.offsets = ev, offsets
 
-    def alloc(self, *a, **k):
-        return self.ev.alloc(*a, **k)
+    def __getattr__(self, name):  # backend, dtype, horizon, sizes, alloc: the real evaluator's
+        return getattr(self.ev, name)
 
     def __call__(self, x0, u_mean, eps, group, p, *args, **kwargs):
         res = self.ev(x0, u_mean, eps, group, p, *args, **kwargs)
@@ -88,12 +88,12 @@ def test_guard_rejects_a_blend_of_two_opposite_swerves_that_collides():
     ctl = MultiModalMPPI(SETTINGS, path=path, v_ref_mps=25.0)
     x = ego(25.0)
     p, _ = ctl.task.params(x, obstacle[None])
+    ctl.ws.load(x, p, {})  # the state and parameters the re-rolls start from
     left, _ = evasive_mode(x, obstacle, path, ctl.vehicle, ctl.limits, 50, 0.05)
     right = left * [-1, 1]  # its mirror image
     ok = [ModeStats("evasive", slice(0, 1), 100.0, 0.0, 1.0, left),
           ModeStats("brake", slice(1, 2), 100.0, 0.0, 1.0, right)]
-    u, x_plan, _, shares, costs, _, _, guard = ctl._combine_paper(x, p, ok, np.stack([left, right]), 10.0,
-                                                                  None)
+    u, x_plan, _, shares, costs, _, _, guard = ctl._combine_paper(ok, np.stack([left, right]), 10.0, None)
     assert shares == pytest.approx([0.5, 0.5])
     assert guard in ("evasive", "brake")  # the average would drive into the obstacle: one side is taken
     assert np.abs(x_plan[:, State.Y]).max() > 2.0
@@ -104,11 +104,12 @@ def test_guard_keeps_a_safe_blend():
     ctl = MultiModalMPPI(SETTINGS, v_ref_mps=25.0)
     x = ego(25.0)
     p, _ = ctl.task.params(x, np.zeros((0, 5)))
+    ctl.ws.load(x, p, {})
     straight, slower = np.zeros((50, 2)), np.zeros((50, 2))
     slower[:4, 1] = -5.0  # gentle braking: both plans and their blend are safe on a free road
     ok = [ModeStats("prior", slice(0, 1), 10.0, 0.0, 1.0, straight),
           ModeStats("brake", slice(1, 2), 10.0, 0.0, 1.0, slower)]
-    u, _, _, shares, _, _, _, guard = ctl._combine_paper(x, p, ok, np.stack([straight, slower]), 10.0, None)
+    u, _, _, shares, _, _, _, guard = ctl._combine_paper(ok, np.stack([straight, slower]), 10.0, None)
     assert guard == "" and u == pytest.approx(0.5 * (straight + slower))
 
 
@@ -165,8 +166,8 @@ def test_baseline_samples_without_a_zero_noise_sample():
         def __init__(self, ev):
             self.ev, self.eps = ev, None
 
-        def alloc(self, *a, **k):
-            return self.ev.alloc(*a, **k)
+        def __getattr__(self, name):
+            return getattr(self.ev, name)
 
         def __call__(self, x0, u_mean, eps, *args, **kwargs):
             if eps.shape[2] == SETTINGS.samples:

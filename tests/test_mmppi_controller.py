@@ -94,8 +94,8 @@ class _NaNEvaluator:
     def __init__(self, ev):
         self.ev = ev
 
-    def alloc(self, *a, **k):
-        return self.ev.alloc(*a, **k)
+    def __getattr__(self, name):
+        return getattr(self.ev, name)
 
     def __call__(self, *args, **kwargs):
         res = self.ev(*args, **kwargs)

@@ -53,3 +53,14 @@ def test_path_validation():
         ReferencePath.straight(left_edge_m=-2.0, right_edge_m=-1.0)
     with pytest.raises(ValueError, match="length"):
         ReferencePath.from_pieces([(0.0, 0.0)])
+
+
+def test_scalar_point_equals_the_vectorised_one():
+    # the scalar fast path (plain floats, every control step) must agree with the numpy path everywhere,
+    # before the start, on lines and arcs of both signs, at the joints and beyond the end
+    path = ReferencePath.from_pieces([(20.0, 0.0), (30.0, 1 / 40.0), (25.0, -1 / 15.0), (10.0, 0.0)])
+    for s in [-5.0, 0.0, 7.5, 20.0, 33.3, 50.0, 61.0, 75.0, 85.0, 120.0]:
+        scalar = path.point(s)
+        assert all(isinstance(v, float) for v in scalar)
+        vector = [float(np.asarray(v).ravel()[0]) for v in path.point(np.array([s]))]
+        assert np.allclose(scalar, vector, rtol=0, atol=1e-12), (s, scalar, vector)

@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mmppi.controller import MPPI, MultiModalMPPI
+from mmppi.evaluator import rollout_evaluator
 from mmppi.modes import MODES
 from mmppi.settings import MPPISettings
 from model.vehicle import NX, State
@@ -109,14 +110,17 @@ def test_a_bad_obstacle_row_is_dropped_with_one_warning(row):
 
 
 def test_an_error_inside_a_step_gives_the_flagged_fallback():
-    class Broken:
-        def alloc(self, *a, **k):
-            return None
+    class Broken:  # a real evaluator (sizes, buffers) whose every call fails
+        def __init__(self, ev):
+            self.ev = ev
+
+        def __getattr__(self, name):
+            return getattr(self.ev, name)
 
         def __call__(self, *a, **k):
             raise RuntimeError("device lost")
 
-    ctl = MPPI(MPPISettings(samples=64), evaluator=Broken())
+    ctl = MPPI(MPPISettings(samples=64), evaluator=Broken(rollout_evaluator("c", "float32", 50)))
     with pytest.warns(UserWarning, match="device lost"):
         plan = ctl.step(ego(), [])
     assert plan.fallback and "RuntimeError: device lost" in plan.status and plan.u_applied[1] < 0

@@ -75,6 +75,27 @@ void sobol_normal(const uint32_t *restrict base, int n_base, int dim, int nu, in
     }
 }
 
+/* All blocks in one call: block g has counts[g] columns starting where block g-1 ended, and its own shift
+ * row shifts[g * dim .. (g + 1) * dim). */
+void sobol_normal_blocks(const uint32_t *restrict base, int n_base, int dim, int nu, int groups,
+                         const int *restrict counts, const uint32_t *restrict shifts,
+                         const REAL *restrict sigma, REAL *restrict out, int ld) {
+    #pragma omp parallel for schedule(static)
+    for (int d = 0; d < dim; ++d) {
+        const uint32_t *row = base + (long)d * n_base;
+        const float sd = (float)sigma[d % nu];
+        int col0 = 0;
+        for (int g = 0; g < groups; ++g) {
+            const uint32_t s = shifts[(long)g * dim + d];
+            const int n = counts[g];
+            REAL *dst = out + (long)d * ld + col0;
+            #pragma omp simd
+            for (int j = 0; j < n; ++j) dst[j] = (REAL)(sd * std_normal_from_bits(row[j] ^ s));
+            col0 += n;
+        }
+    }
+}
+
 /* out[d * ld + col0 + j] = sigma[d % nu] * z(hash(seed, d * n + j)),  d < D, j < n */
 void hash_normal(uint32_t seed, int dim, int nu, int n, const REAL *restrict sigma,
                  REAL *restrict out, int ld, int col0) {

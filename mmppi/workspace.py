@@ -1,0 +1,220 @@
+"""`RolloutWorkspace`: the persistent buffers of one sampling controller, on its evaluator's device.
+
+It is the one place that knows numpy from CuPy. Everything a control step needs is allocated once, at
+construction:
+
+* a staging vector `[x | mode means (M, T, nu) | p]` (one upload per step on the GPU; on the CPU it *is*
+  the evaluator's input);
+* the sample parameter rows (M, np), one per mode, whose weight blocks (each mode's cost variant) are
+  written once -- a step writes only the rest of `p` (obstacles, path, reference speed);
+* the perturbations eps (T, nu, K), the rollout outputs, the group (mode) index of every sample and the
+  plot-sample indices, cached per sample split;
+* the re-roll buffers: `2 S + 1` mean slots and parameter rows -- S slots under the nominal weights,
+  S under the safety weights and one for the plot samples -- so a re-roll uploads only its sequences.
+
+A step is `load(x, p, means)`, `sample_and_weigh(...)` (sampling, one rollout of all K samples, the
+temperature and every mode's weights in one C call or two GPU launches) and `reroll(...)` (noise-free
+rollouts of a few sequences and of the plot samples, one download).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from mmppi.plan import ModeStats
+from mmppi.weights import CpuModeWeights, GpuModeWeights, block_stats
+from model.layout import ParamLayout
+from model.vehicle import NU, NX
+
+
+class RolloutWorkspace:
+    """Buffers and the sample / weigh / re-roll calls of one controller (module docstring).
+
+    Args:
+        ev: the rollout evaluator (`codegen.RolloutEvaluator`); its backend decides numpy or CuPy.
+        sampler: fills eps (`mmppi.sampling`).
+        layout: the parameter layout of `p`.
+        mode_weights: weight vector of each mode's cost variant, in sample-block order (mode index = order).
+        role_weights: weight vectors of the re-roll roles, `{"nominal": ..., "safety": ...}`.
+        samples: K; horizon: T.
+        u_lo, u_hi: (nu,) input bounds [steer rate rad/s, jerk m/s^3].
+        plot_rollouts: sampled rollouts per mode kept for figures.
+        reroll_slots: S, the most sequences re-rolled per role in one call.
+    """
+
+    def __init__(self, ev: Any, sampler: Any, layout: ParamLayout, mode_weights: dict[str, np.ndarray],
+                 role_weights: dict[str, np.ndarray], samples: int, horizon: int, u_lo: np.ndarray,
+                 u_hi: np.ndarray, plot_rollouts: int = 16, reroll_slots: int = 5) -> None:
+        from codegen import RolloutEvaluator
+
+        if not isinstance(ev, RolloutEvaluator):
+            raise TypeError(f"evaluator {type(ev).__name__} is not a codegen.RolloutEvaluator: it needs "
+                            "backend, dtype, horizon, nx, nu, np, alloc() and __call__ "
+                            "(codegen/evaluator.py)")
+        self.ev, self.sampler, self.layout = ev, sampler, layout
+        self.backend, self.dtype = ev.backend, ev.dtype
+        self.xp = np
+        if self.backend == "cuda":
+            import cupy as cp
+
+            self.xp = cp
+        xp, dt = self.xp, self.dtype
+        self.modes = tuple(mode_weights)
+        self.roles = tuple(role_weights)
+        self.K, self.T = int(samples), int(horizon)
+        self.plot_rollouts, self.S = int(plot_rollouts), int(reroll_slots)
+        n_p, M = layout.size, len(self.modes)
+        self._w = layout.slice("weights")
+        # staging: [x | means | p] on the host; its device copy (the same array on the CPU) holds the views
+        self._sizes = (NX, M * self.T * NU, n_p)
+        self._stage_h = np.zeros(sum(self._sizes), dtype=dt)
+        self._stage = self._stage_h if xp is np else xp.asarray(self._stage_h)
+        a, b = NX, NX + M * self.T * NU
+        self.x, self.means, self._p_dev = (self._stage[:a], self._stage[a:b].reshape(M, self.T, NU),
+                                           self._stage[b:])
+        self.p_rows = self._rows([mode_weights[m] for m in self.modes])
+        roles = [role_weights[r] for r in self.roles for _ in range(self.S)]
+        self.r_p_rows = self._rows(roles + [role_weights[self.roles[0]]])  # last row: the plot samples
+        self.r_means = xp.zeros((len(self.roles) * self.S + 1, self.T, NU), dtype=dt)
+        self.u_lo, self.u_hi = xp.asarray(np.asarray(u_lo, dt)), xp.asarray(np.asarray(u_hi, dt))
+        self.eps = sampler.empty(self.K)
+        self.out = ev.alloc(self.K, want_u=True)
+        self._r_buffers: dict[int, tuple[Any, Any]] = {}  # per column count: (eps, outputs) of a re-roll
+        self._split: dict[tuple, dict[str, Any]] = {}
+        self._weigher: Any = None
+        if self.backend == "cuda":
+            self._weigher = GpuModeWeights(dt)
+        elif self.backend == "c":
+            self._weigher = CpuModeWeights(dt)
+
+    def _rows(self, weight_vectors: Sequence[np.ndarray]) -> Any:
+        rows = np.zeros((len(weight_vectors), self.layout.size), dtype=self.dtype)
+        rows[:, self._w] = np.asarray(weight_vectors, dtype=float)
+        return self.xp.asarray(rows)
+
+    # --- per step -------------------------------------------------------------------------------------
+    def load(self, x: np.ndarray, p: np.ndarray, means: dict[str, np.ndarray]) -> None:
+        """Stage this step's state (nx,), nominal parameter vector (np,) and the active modes' means
+        {mode: (T, nu)}; one host-to-device copy on the GPU. The weight block of `p` is ignored (each row
+        keeps its mode's)."""
+        a, b, _ = np.cumsum(self._sizes)
+        h = self._stage_h
+        h[:a] = x
+        stage_means = h[a:b].reshape(len(self.modes), self.T, NU)
+        for name, u in means.items():
+            stage_means[self.modes.index(name)] = u
+        h[b:] = p
+        if self.xp is not np:
+            self._stage.set(h)
+        w, pd = self._w, self._p_dev
+        for rows in (self.p_rows, self.r_p_rows):
+            rows[:, :w.start] = pd[:w.start]
+            rows[:, w.stop:] = pd[w.stop:]
+
+    def _split_cache(self, names: tuple[str, ...], counts: tuple[int, ...]) -> dict[str, Any]:
+        """Group index, block starts and plot-sample columns of one sample split (built once)."""
+        key = (names, counts)
+        if key not in self._split:
+            xp = self.xp
+            starts = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+            idx, blocks = [], []
+            for b, n in enumerate(counts):
+                k = min(self.plot_rollouts, n)
+                idx.append(starts[b] + np.linspace(0, n - 1, k).astype(int) if k else np.zeros(0, int))
+                blocks.append(np.full(k, b))
+            self._split[key] = {
+                "group": xp.asarray(np.repeat([self.modes.index(m) for m in names], counts).astype(np.int32)),
+                "first": xp.asarray(starts[:-1]),
+                "slices": [slice(int(s), int(e)) for s, e in zip(starts[:-1], starts[1:], strict=True)],
+                "plot": xp.asarray(np.concatenate(idx)), "plot_blocks": np.concatenate(blocks),
+            }
+        return self._split[key]
+
+    def sample_and_weigh(self, names: Sequence[str], counts: Sequence[int], zero_noise: bool,
+                         temperature: Callable[[Any], float],
+                         timings: dict[str, float] | None = None) -> tuple[list[ModeStats | None], float]:
+        """Perturb every active mode's block around its mean, roll all K samples out in one call (each
+        under its own mode's row), and weigh them: (per block its `ModeStats`, None when no cost is finite;
+        lambda). `zero_noise`: the first sample of each block is its unperturbed mean."""
+        import time
+
+        timings = {} if timings is None else timings
+        names, counts = tuple(names), tuple(int(c) for c in counts)
+        split = self._split_cache(names, counts)
+        t = time.perf_counter()
+        eps = self.sampler.sample(list(counts), out=self.eps)
+        if zero_noise:
+            eps[:, :, split["first"]] = 0
+        timings["sample"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        res = self.ev(self.x, self.means, eps, split["group"], self.p_rows, self.u_lo, self.u_hi, want_u=True,
+                      out=self.out)
+        if self.xp is not np:
+            self.xp.cuda.get_current_stream().synchronize()
+        timings["rollout"] = 1e3 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        lam = temperature(res.cost)
+        u_flat = res.u_used.reshape(self.T * NU, self.K)
+        stats: list[ModeStats | None] = []
+        if self._weigher is not None:
+            _, rho, log_eta, ess, means = self._weigher(res.cost, list(counts), lam, u_flat)
+            means = means.copy()  # the weigher's buffers are reused by the next step
+            for i, (name, sl) in enumerate(zip(names, split["slices"], strict=True)):
+                stats.append(ModeStats(name, sl, float(rho[i]), float(log_eta[i]), float(ess[i]),
+                                       means[i].reshape(self.T, NU)) if np.isfinite(rho[i]) else None)
+        else:  # casadi backend: numpy only, no compiler needed
+            for name, sl in zip(names, split["slices"], strict=True):
+                st = block_stats(res.cost[sl], lam)
+                mean = None if st is None else (u_flat[:, sl] @ st[0]).reshape(self.T, NU)
+                stats.append(None if st is None else ModeStats(name, sl, st[1], st[2], st[3], mean))
+        timings["weights"] = 1e3 * (time.perf_counter() - t)
+        return stats, lam
+
+    def plot_samples(self, names: Sequence[str], counts: Sequence[int]) -> tuple[Any, np.ndarray]:
+        """(applied inputs (T, nu, n) of the last rollout's plot samples, each one's block index)."""
+        split = self._split_cache(tuple(names), tuple(int(c) for c in counts))
+        return self.out.u_used[:, :, split["plot"]], split["plot_blocks"]
+
+    def reroll(self, seqs: np.ndarray, roles: Sequence[str], plot_u: Any = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Noise-free rollouts of `seqs` (n, T, nu), sequence i under role roles[i]'s weights, and of the
+        plot samples' applied inputs (T, nu, n_plot) under the first role's.
+
+        Returns (costs (n,), trajectories (n, T+1, nx), plot trajectories (n_plot, T+1, nx)) on the host.
+        """
+        xp, S = self.xp, self.S
+        seqs = np.asarray(seqs, dtype=float).reshape(-1, self.T, NU)
+        n, n_plot = len(seqs), 0 if plot_u is None else int(plot_u.shape[2])
+        slots, used = np.empty(n, dtype=np.int32), dict.fromkeys(self.roles, 0)
+        for i, role in enumerate(roles):
+            if used[role] >= S:
+                raise ValueError(f"more than {S} sequences under role {role!r} in one re-roll")
+            slots[i] = self.roles.index(role) * S + used[role]
+            used[role] += 1
+        means_h = np.zeros((len(self.roles) * S + 1, self.T, NU), dtype=self.dtype)
+        means_h[slots] = seqs
+        if xp is np:
+            self.r_means[:] = means_h
+        else:
+            self.r_means.set(means_h)
+        cols = n + n_plot
+        if cols not in self._r_buffers:
+            self._r_buffers[cols] = (xp.zeros((self.T, NU, cols), dtype=self.dtype),
+                                     self.ev.alloc(cols, want_traj=True))
+        eps, out = self._r_buffers[cols]
+        eps[:, :, :n] = 0
+        if n_plot:
+            eps[:, :, n:] = plot_u
+        group = np.concatenate([slots, np.full(n_plot, len(self.roles) * S, dtype=np.int32)])
+        res = self.ev(self.x, self.r_means, eps, xp.asarray(group), self.r_p_rows, self.u_lo, self.u_hi,
+                      want_traj=True, out=out)
+        cost = _host(res.cost).astype(float)
+        traj = np.moveaxis(_host(res.traj).astype(float), 2, 0)  # (n + n_plot, T+1, nx)
+        return cost[:n], traj[:n], traj[n:]
+
+
+def _host(a: Any) -> np.ndarray:
+    return a.get() if hasattr(a, "get") else np.asarray(a)
