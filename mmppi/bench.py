@@ -181,12 +181,18 @@ def nlp_bench(horizon: int = 50, repeats: int = 10) -> list[dict[str, Any]]:
     return rows
 
 
+#: what `run_bench` can time: everything, the sampling side (rollout + both sampling controllers), one part
+BENCH_KINDS = ("all", "sampling", "rollout", "mmppi", "mppi", "nlp")
+
+
 def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int = 2600, horizon: int = 50,
               repeats: int = 30, verbose: bool = True, fast_math: bool = False) -> dict[str, Any]:
     """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}."""
     backends = backends or (["c", "cuda"] if gpu_name() else ["c"])
     results: list[dict[str, Any]] = []
-    if kind in ("all", "rollout"):
+    if kind not in BENCH_KINDS:
+        raise ValueError(f"bench kind {kind!r}: must be one of {BENCH_KINDS}")
+    if kind in ("all", "sampling", "rollout"):
         names = ["c-float32", "c-float64", "casadi-map-serial", "casadi-map-thread", "casadi-codegen-c"]
         if "cuda" in backends:
             names.append("cuda-float32")
@@ -195,7 +201,7 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
             print(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...", flush=True)
         results += rollout_bench(samples, horizon, names, max(repeats, 20))
     for ctl in ("mmppi", "mppi"):
-        if kind in ("all", ctl):
+        if kind in ("all", "sampling", ctl):
             for backend in backends:
                 if backend == "casadi":
                     continue
@@ -232,6 +238,10 @@ def format_table(report: dict[str, Any]) -> str:
             if "preparation_ms" in r:
                 note += f" (preparation {r['preparation_ms']:.2f}, feedback {r['feedback_ms']:.2f})"
             note += f"; {r['status']}"
+        if r["name"].startswith("pytorch_mppi"):
+            ratios = [f"; {r[f'ratio_to_{k}']:.0f}x our {k} step" for k in ("mmppi", "mppi")
+                      if f"ratio_to_{k}" in r]
+            note = f"torch {r['torch']}, {r['threads']} threads" + "".join(ratios)
         if "wall_median_ms" in r:
             note += f" host wall {r['wall_median_ms']:.3f} ms"
         lines.append(f"{r['name']:28s} {r['samples']:6d} {r['horizon']:4d} {r['median_ms']:10.3f} "

@@ -269,8 +269,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from mmppi.bench import run_bench
 
     report = run_bench(kind=args.controller, backends=args.backend, samples=args.samples,
-                       horizon=args.horizon, repeats=args.repeats, verbose=not args.json,
+                       horizon=args.horizon, repeats=args.repeats, verbose=not args.json and not args.peers,
                        fast_math=args.fast_math)
+    if args.peers:
+        from benchmarks.peers import peer_rows
+        from mmppi.bench import format_table
+
+        try:
+            report["results"] += peer_rows(report["results"], args.samples, args.horizon,
+                                           max(3, args.repeats // 3), verbose=not args.json)
+        except RuntimeError as err:
+            print(f"mmppi bench: {err}", file=sys.stderr)
+            return 2
+        if not args.json:
+            print(format_table(report))
     if args.json:
         print(json.dumps(report, indent=2))
     return 0
@@ -477,12 +489,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
     p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),
                    help="repeatable; default: c (and cuda when a GPU is present)")
-    p.add_argument("--controller", default="all", choices=("all", "rollout", "mmppi", "mppi", "nlp"),
-                   help="what to time")
+    p.add_argument("--controller", default="all",
+                   choices=("all", "sampling", "rollout", "mmppi", "mppi", "nlp"),
+                   help="what to time (sampling: the rollout and both sampling controllers, no NLP)")
     p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
     p.add_argument("--horizon", type=int, default=50, help="T, prediction steps")
     p.add_argument("--repeats", type=int, default=30, help="timed calls per row")
     p.add_argument("--fast-math", action="store_true", help="cuda: NVRTC fast math for the controller steps")
+    p.add_argument("--peers", action="store_true",
+                   help="also time pytorch_mppi on the same model and cost (CPU, and GPU if torch sees one) "
+                        "and print our speed-up over it; needs pip install 'mmppi[peers]'")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_bench)
     return parser

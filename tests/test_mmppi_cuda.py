@@ -101,3 +101,22 @@ def test_fast_math_rollout_and_controller(cp):
     assert np.mean(rel < 1e-3) >= 0.99, rel.max()
     plan = ctl.step(_ego(25.0), [[45.0, 0.0, 0.0, 0.0, 1.0]])
     assert not plan.fallback and np.all(np.isfinite(plan.x_plan))
+
+
+def test_workspace_on_the_gpu_equals_the_c_one(cp):
+    # the same staged state, rows and re-rolls on both backends (float32 arithmetic on both)
+    obstacles = np.array([[45.0, 0.3, 0.0, 0.0, 1.0], [70.0, 3.5, 0.0, 0.0, 1.0]])
+    ctls = {b: MultiModalMPPI(MPPISettings(backend=b, samples=512), v_ref_mps=25.0) for b in ("c", "cuda")}
+    x = _ego(25.0)
+    seqs = np.random.default_rng(0).normal(scale=[0.05, 1.0], size=(4, 50, 2))
+    out = {}
+    for b, ctl in ctls.items():
+        p, _ = ctl.task.params(x, obstacles)
+        ctl.ws.load(x, p, {"prior": seqs[0], "brake": seqs[1]})
+        rows = cp.asnumpy(ctl.ws.p_rows) if b == "cuda" else ctl.ws.p_rows
+        out[b] = (rows, *ctl.ws.reroll(seqs, ["nominal", "safety", "nominal", "safety"]))
+    assert np.array_equal(out["c"][0], out["cuda"][0])
+    assert np.allclose(out["c"][1], out["cuda"][1], rtol=1e-4)
+    assert np.allclose(out["c"][2], out["cuda"][2], atol=1e-3)
+    plan = ctls["cuda"].step(x, obstacles)
+    assert not plan.fallback and plan.timings_ms["rollout"] > 0

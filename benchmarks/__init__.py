@@ -1,0 +1,1 @@
+"""Benchmarks against peer implementations (`mmppi bench --peers`)."""
