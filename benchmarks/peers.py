@@ -15,6 +15,7 @@ Needs torch and pytorch-mppi (`pip install 'mmppi[peers]'`); CasADi to translate
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from typing import Any
@@ -100,8 +101,11 @@ def torch_step_source(step_fn: Any, name: str = "torch_step") -> str:
             body.append(f"w{res[0]} = " + template.format(*[f"w{a}" for a in args[:arity]]))
     nx = sig.outputs[0].numel
     state = ", ".join(f"_b(x, {outputs.get((0, e), '0.0')})" for e in range(nx))
-    lines = [f"def {name}(x, u, k, p):", *("    " + b for b in body),
-             f"    return torch.stack([{state}], dim=1), _b(x, {outputs.get((1, 0), '0.0')})"]
+    lines = [
+        f"def {name}(x, u, k, p):",
+        *("    " + b for b in body),
+        f"    return torch.stack([{state}], dim=1), _b(x, {outputs.get((1, 0), '0.0')})",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -148,8 +152,11 @@ def _helpers(torch: Any) -> dict[str, Any]:
         return torch.hypot(torch.as_tensor(a), torch.as_tensor(b)) if is_t(a, b) else math.hypot(a, b)
 
     def logic(op: Any) -> Any:
-        return lambda a, b: op(torch.as_tensor(a) != 0, torch.as_tensor(b) != 0).to(
-            _dtype(a, b)) if is_t(a, b) else float(op(a != 0, b != 0))
+        return lambda a, b: (
+            op(torch.as_tensor(a) != 0, torch.as_tensor(b) != 0).to(_dtype(a, b))
+            if is_t(a, b)
+            else float(op(a != 0, b != 0))
+        )
 
     def broadcast(x: Any, v: Any) -> Any:
         """An output as a (K,) tensor (a parameter-only output is a float or a 0-d tensor)."""
@@ -159,10 +166,22 @@ def _helpers(torch: Any) -> dict[str, Any]:
 
     import operator
 
-    return {"torch": torch, "_f": f, "_lt": cmp(operator.lt), "_le": cmp(operator.le),
-            "_eq": cmp(operator.eq), "_ne": cmp(operator.ne), "_and": logic(operator.and_),
-            "_or": logic(operator.or_), "_min": mn, "_max": mx, "_if_else_zero": if_else_zero,
-            "_atan2": atan2, "_hypot": hypot, "_b": broadcast}
+    return {
+        "torch": torch,
+        "_f": f,
+        "_lt": cmp(operator.lt),
+        "_le": cmp(operator.le),
+        "_eq": cmp(operator.eq),
+        "_ne": cmp(operator.ne),
+        "_and": logic(operator.and_),
+        "_or": logic(operator.or_),
+        "_min": mn,
+        "_max": mx,
+        "_if_else_zero": if_else_zero,
+        "_atan2": atan2,
+        "_hypot": hypot,
+        "_b": broadcast,
+    }
 
 
 def torch_step(step_fn: Any) -> Any:
@@ -174,8 +193,9 @@ def torch_step(step_fn: Any) -> Any:
     return namespace["torch_step"]
 
 
-def pytorch_mppi_bench(device: str = "cpu", samples: int = 2600, horizon: int = 50, repeats: int = 10,
-                       warmup: int = 2) -> dict[str, Any]:
+def pytorch_mppi_bench(
+    device: str = "cpu", samples: int = 2600, horizon: int = 50, repeats: int = 10, warmup: int = 2
+) -> dict[str, Any]:
     """Median / p99 wall time [ms] of one `MPPI.command` of pytorch_mppi on our model and cost (the bench
     problem of `mmppi.bench`: two obstacles, every mode of ours active, float32)."""
     import torch
@@ -201,9 +221,19 @@ def pytorch_mppi_bench(device: str = "cpu", samples: int = 2600, horizon: int = 
     s = MPPISettings()
     lo, hi = (torch.tensor(b, dtype=dtype, device=device) for b in sm.u_bounds())
     sigma = torch.tensor([s.sigma_steer_rate_radps, s.sigma_jerk_mps3], dtype=dtype)
-    ctrl = TorchMPPI(dynamics, running_cost, nx + 1, torch.diag(sigma**2),
-                     num_samples=samples, horizon=horizon, device=device, lambda_=s.temperature,
-                     u_min=lo, u_max=hi, step_dependent_dynamics=True)
+    ctrl = TorchMPPI(
+        dynamics,
+        running_cost,
+        nx + 1,
+        torch.diag(sigma**2),
+        num_samples=samples,
+        horizon=horizon,
+        device=device,
+        lambda_=s.temperature,
+        u_min=lo,
+        u_max=hi,
+        step_dependent_dynamics=True,
+    )
     x0 = torch.tensor(np.r_[sm.x0_example(BENCH_SPEED_MPS), 0.0], dtype=dtype, device=device)
     times = []
     for i in range(warmup + repeats):
@@ -215,28 +245,40 @@ def pytorch_mppi_bench(device: str = "cpu", samples: int = 2600, horizon: int = 
             torch.cuda.synchronize()
         if i >= warmup:
             times.append(1e3 * (time.perf_counter() - t0))
-    return {"name": f"pytorch_mppi-{device}", "samples": samples, "horizon": horizon,
-            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
-            "torch": torch.__version__, "threads": torch.get_num_threads()}
+    return {
+        "name": f"pytorch_mppi-{device}",
+        "samples": samples,
+        "horizon": horizon,
+        "median_ms": float(np.median(times)),
+        "p99_ms": float(np.percentile(times, 99)),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+    }
 
 
-def peer_rows(ours: list[dict[str, Any]], samples: int = 2600, horizon: int = 50, repeats: int = 10,
-              verbose: bool = True) -> list[dict[str, Any]]:
+def peer_rows(
+    ours: list[dict[str, Any]],
+    samples: int = 2600,
+    horizon: int = 50,
+    repeats: int = 10,
+    verbose: bool = True,
+) -> list[dict[str, Any]]:
     """pytorch_mppi on the CPU and, where torch sees a GPU, on it; each row with its ratio to our MMPPI and
     MPPI steps of the same run (`ours`: `mmppi.bench.run_bench`'s results) on the matching backend."""
     try:
         import pytorch_mppi  # noqa: F401
         import torch
     except ImportError as err:
-        raise RuntimeError("--peers needs torch and pytorch-mppi: pip install 'mmppi[peers]' "
-                           f"({err})") from err
+        raise RuntimeError(
+            f"--peers needs torch and pytorch-mppi: pip install 'mmppi[peers]' ({err})"
+        ) from err
     by_name = {r["name"]: r for r in ours}
     rows = []
     for device, backend in (("cpu", "c"), ("cuda", "cuda")):
         if device == "cuda" and not torch.cuda.is_available():
             continue
         if verbose:
-            print(f"pytorch_mppi on {device}, K = {samples}, T = {horizon} ...", flush=True)
+            logging.getLogger("mmppi").info(f"pytorch_mppi on {device}, K = {samples}, T = {horizon} ...")
         row = pytorch_mppi_bench(device, samples, horizon, repeats)
         for kind in ("mmppi", "mppi"):
             mine = by_name.get(f"{kind}-{backend}-float32-step")

@@ -42,9 +42,19 @@ class RolloutEvaluator(Protocol):
 
     def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult: ...
 
-    def __call__(self, x0: Any, u_mean: Any, eps: Any, group: Any, p: Any, u_lo: Any, u_hi: Any,
-                 want_u: bool = False, want_traj: bool = False,
-                 out: RolloutResult | None = None) -> RolloutResult: ...
+    def __call__(
+        self,
+        x0: Any,
+        u_mean: Any,
+        eps: Any,
+        group: Any,
+        p: Any,
+        u_lo: Any,
+        u_hi: Any,
+        want_u: bool = False,
+        want_traj: bool = False,
+        out: RolloutResult | None = None,
+    ) -> RolloutResult: ...
 
 
 @runtime_checkable
@@ -76,19 +86,45 @@ class RolloutBase:
 
     def alloc(self, samples: int, want_u: bool = False, want_traj: bool = False) -> RolloutResult:
         """Output buffers for ``samples`` samples, to pass as ``out=`` on every call."""
-        return rollout_out(self.xp, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u,
-                           want_traj)
+        return rollout_out(
+            self.xp, None, self.dtype, self.nx, self.nu, self.horizon, samples, want_u, want_traj
+        )
 
-    def __call__(self, x0: Any, u_mean: Any, eps: Any, group: Any, p: Any, u_lo: Any, u_hi: Any,
-                 want_u: bool = False, want_traj: bool = False, out: RolloutResult | None = None,
-                 **launch: Any) -> RolloutResult:
+    def __call__(
+        self,
+        x0: Any,
+        u_mean: Any,
+        eps: Any,
+        group: Any,
+        p: Any,
+        u_lo: Any,
+        u_hi: Any,
+        want_u: bool = False,
+        want_traj: bool = False,
+        out: RolloutResult | None = None,
+        **launch: Any,
+    ) -> RolloutResult:
         """Roll out K samples; shapes as in ``codegen.kernels``. Returns ``out`` (filled) or new arrays."""
-        a = check_rollout_args(self.xp, self.dtype, self.nx, self.nu, self.np, self.horizon, x0, u_mean, eps,
-                               group, p, u_lo, u_hi)
+        a = check_rollout_args(
+            self.xp,
+            self.dtype,
+            self.nx,
+            self.nu,
+            self.np,
+            self.horizon,
+            x0,
+            u_mean,
+            eps,
+            group,
+            p,
+            u_lo,
+            u_hi,
+        )
         if self.check_groups:
             check_groups_host(a.group, a.groups)
-        res = rollout_out(self.xp, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u,
-                          want_traj)
+        res = rollout_out(
+            self.xp, out, self.dtype, self.nx, self.nu, self.horizon, a.samples, want_u, want_traj
+        )
         if a.samples:
             self._run(a, res, **launch)
         return res

@@ -15,6 +15,7 @@ standard deviations. Timing: medians and p99 of `repeats` calls after warm-up (`
 
 from __future__ import annotations
 
+import logging
 import os
 import platform
 import subprocess
@@ -23,6 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger("mmppi")  # progress on stderr (the CLI's -v/-q); the table on stdout
 
 #: A state and two obstacles that make every mode active (TCPA 1.8 s).
 BENCH_SPEED_MPS = 25.0
@@ -198,7 +201,7 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
             names.append("cuda-float32")
         names = [n for n in names if n.split("-")[0] in backends or n.startswith("casadi")]
         if verbose:
-            print(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...", flush=True)
+            log.info(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...")
         results += rollout_bench(samples, horizon, names, max(repeats, 20))
     for ctl in ("mmppi", "mppi"):
         if kind in ("all", "sampling", ctl):
@@ -206,13 +209,12 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                 if backend == "casadi":
                     continue
                 if verbose:
-                    print(f"{ctl} control step on {backend} ...", flush=True)
+                    log.info(f"{ctl} control step on {backend} ...")
                 results.append(controller_bench(ctl, backend, samples, horizon, repeats,
                                                 fast_math=fast_math))
     if kind in ("all", "nlp"):
         if verbose:
-            print("NLP solves (ipopt with generated / CasADi derivatives, sqp-rti), cold and warm ...",
-                  flush=True)
+            log.info("NLP solves (ipopt with generated / CasADi derivatives, sqp-rti), cold and warm ...")
         results += nlp_bench(horizon, max(3, repeats // 3))
     report = {"machine": machine_info(), "results": results}
     if verbose:

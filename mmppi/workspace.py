@@ -45,15 +45,28 @@ class RolloutWorkspace:
         reroll_slots: S, the most sequences re-rolled per role in one call.
     """
 
-    def __init__(self, ev: Any, sampler: Any, layout: ParamLayout, mode_weights: dict[str, np.ndarray],
-                 role_weights: dict[str, np.ndarray], samples: int, horizon: int, u_lo: np.ndarray,
-                 u_hi: np.ndarray, plot_rollouts: int = 16, reroll_slots: int = 5) -> None:
+    def __init__(
+        self,
+        ev: Any,
+        sampler: Any,
+        layout: ParamLayout,
+        mode_weights: dict[str, np.ndarray],
+        role_weights: dict[str, np.ndarray],
+        samples: int,
+        horizon: int,
+        u_lo: np.ndarray,
+        u_hi: np.ndarray,
+        plot_rollouts: int = 16,
+        reroll_slots: int = 5,
+    ) -> None:
         from codegen import RolloutEvaluator
 
         if not isinstance(ev, RolloutEvaluator):
-            raise TypeError(f"evaluator {type(ev).__name__} is not a codegen.RolloutEvaluator: it needs "
-                            "backend, dtype, horizon, nx, nu, np, alloc() and __call__ "
-                            "(codegen/evaluator.py)")
+            raise TypeError(
+                f"evaluator {type(ev).__name__} is not a codegen.RolloutEvaluator: it needs "
+                "backend, dtype, horizon, nx, nu, np, alloc() and __call__ "
+                "(codegen/evaluator.py)"
+            )
         self.ev, self.sampler, self.layout = ev, sampler, layout
         self.backend, self.dtype = ev.backend, ev.dtype
         self.xp = np
@@ -73,8 +86,11 @@ class RolloutWorkspace:
         self._stage_h = np.zeros(sum(self._sizes), dtype=dt)
         self._stage = self._stage_h if xp is np else xp.asarray(self._stage_h)
         a, b = NX, NX + M * self.T * NU
-        self.x, self.means, self._p_dev = (self._stage[:a], self._stage[a:b].reshape(M, self.T, NU),
-                                           self._stage[b:])
+        self.x, self.means, self._p_dev = (
+            self._stage[:a],
+            self._stage[a:b].reshape(M, self.T, NU),
+            self._stage[b:],
+        )
         self.p_rows = self._rows([mode_weights[m] for m in self.modes])
         roles = [role_weights[r] for r in self.roles for _ in range(self.S)]
         self.r_p_rows = self._rows(roles + [role_weights[self.roles[0]]])  # last row: the plot samples
@@ -111,8 +127,8 @@ class RolloutWorkspace:
             self._stage.set(h)
         w, pd = self._w, self._p_dev
         for rows in (self.p_rows, self.r_p_rows):
-            rows[:, :w.start] = pd[:w.start]
-            rows[:, w.stop:] = pd[w.stop:]
+            rows[:, : w.start] = pd[: w.start]
+            rows[:, w.stop :] = pd[w.stop :]
 
     def _split_cache(self, names: tuple[str, ...], counts: tuple[int, ...]) -> dict[str, Any]:
         """Group index, block starts and plot-sample columns of one sample split (built once)."""
@@ -129,13 +145,19 @@ class RolloutWorkspace:
                 "group": xp.asarray(np.repeat([self.modes.index(m) for m in names], counts).astype(np.int32)),
                 "first": xp.asarray(starts[:-1]),
                 "slices": [slice(int(s), int(e)) for s, e in zip(starts[:-1], starts[1:], strict=True)],
-                "plot": xp.asarray(np.concatenate(idx)), "plot_blocks": np.concatenate(blocks),
+                "plot": xp.asarray(np.concatenate(idx)),
+                "plot_blocks": np.concatenate(blocks),
             }
         return self._split[key]
 
-    def sample_and_weigh(self, names: Sequence[str], counts: Sequence[int], zero_noise: bool,
-                         temperature: Callable[[Any], float],
-                         timings: dict[str, float] | None = None) -> tuple[list[ModeStats | None], float]:
+    def sample_and_weigh(
+        self,
+        names: Sequence[str],
+        counts: Sequence[int],
+        zero_noise: bool,
+        temperature: Callable[[Any], float],
+        timings: dict[str, float] | None = None,
+    ) -> tuple[list[ModeStats | None], float]:
         """Perturb every active mode's block around its mean, roll all K samples out in one call (each
         under its own mode's row), and weigh them: (per block its `ModeStats`, None when no cost is finite;
         lambda). `zero_noise`: the first sample of each block is its unperturbed mean."""
@@ -150,8 +172,17 @@ class RolloutWorkspace:
             eps[:, :, split["first"]] = 0
         timings["sample"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
-        res = self.ev(self.x, self.means, eps, split["group"], self.p_rows, self.u_lo, self.u_hi, want_u=True,
-                      out=self.out)
+        res = self.ev(
+            self.x,
+            self.means,
+            eps,
+            split["group"],
+            self.p_rows,
+            self.u_lo,
+            self.u_hi,
+            want_u=True,
+            out=self.out,
+        )
         if self.xp is not np:
             self.xp.cuda.get_current_stream().synchronize()
         timings["rollout"] = 1e3 * (time.perf_counter() - t)
@@ -163,8 +194,18 @@ class RolloutWorkspace:
             _, rho, log_eta, ess, means = self._weigher(res.cost, list(counts), lam, u_flat)
             means = means.copy()  # the weigher's buffers are reused by the next step
             for i, (name, sl) in enumerate(zip(names, split["slices"], strict=True)):
-                stats.append(ModeStats(name, sl, float(rho[i]), float(log_eta[i]), float(ess[i]),
-                                       means[i].reshape(self.T, NU)) if np.isfinite(rho[i]) else None)
+                stats.append(
+                    ModeStats(
+                        name,
+                        sl,
+                        float(rho[i]),
+                        float(log_eta[i]),
+                        float(ess[i]),
+                        means[i].reshape(self.T, NU),
+                    )
+                    if np.isfinite(rho[i])
+                    else None
+                )
         else:  # casadi backend: numpy only, no compiler needed
             for name, sl in zip(names, split["slices"], strict=True):
                 st = block_stats(res.cost[sl], lam)
@@ -178,8 +219,9 @@ class RolloutWorkspace:
         split = self._split_cache(tuple(names), tuple(int(c) for c in counts))
         return self.out.u_used[:, :, split["plot"]], split["plot_blocks"]
 
-    def reroll(self, seqs: np.ndarray, roles: Sequence[str], plot_u: Any = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def reroll(
+        self, seqs: np.ndarray, roles: Sequence[str], plot_u: Any = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Noise-free rollouts of `seqs` (n, T, nu), sequence i under role roles[i]'s weights, and of the
         plot samples' applied inputs (T, nu, n_plot) under the first role's.
 
@@ -202,15 +244,26 @@ class RolloutWorkspace:
             self.r_means.set(means_h)
         cols = n + n_plot
         if cols not in self._r_buffers:
-            self._r_buffers[cols] = (xp.zeros((self.T, NU, cols), dtype=self.dtype),
-                                     self.ev.alloc(cols, want_traj=True))
+            self._r_buffers[cols] = (
+                xp.zeros((self.T, NU, cols), dtype=self.dtype),
+                self.ev.alloc(cols, want_traj=True),
+            )
         eps, out = self._r_buffers[cols]
         eps[:, :, :n] = 0
         if n_plot:
             eps[:, :, n:] = plot_u
         group = np.concatenate([slots, np.full(n_plot, len(self.roles) * S, dtype=np.int32)])
-        res = self.ev(self.x, self.r_means, eps, xp.asarray(group), self.r_p_rows, self.u_lo, self.u_hi,
-                      want_traj=True, out=out)
+        res = self.ev(
+            self.x,
+            self.r_means,
+            eps,
+            xp.asarray(group),
+            self.r_p_rows,
+            self.u_lo,
+            self.u_hi,
+            want_traj=True,
+            out=out,
+        )
         cost = _host(res.cost).astype(float)
         traj = np.moveaxis(_host(res.traj).astype(float), 2, 0)  # (n + n_plot, T+1, nx)
         return cost[:n], traj[:n], traj[n:]

@@ -18,6 +18,7 @@ size after the reveal, and solve times (mean of the runs' means, worst p99).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from pathlib import Path
@@ -27,6 +28,8 @@ import numpy as np
 
 from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
 from scenarios.runner import DEMO_SCENARIOS, write_json_atomic, write_text_atomic
+
+log = logging.getLogger("mmppi")  # progress and notes: stderr via the CLI (-v/-q); results: stdout
 
 #: The brake mode counts as weighed when its share reaches this after the reveal (issue 9's criterion).
 BRAKE_SHARE_WEIGHED = 0.05
@@ -87,10 +90,10 @@ def _record(s: dict[str, Any], out_dir: Path, k: int, n: int, t0: float) -> dict
     elapsed = time.perf_counter() - t0
     eta = elapsed / k * (n - k)
     clear = "n/a" if s["min_clearance_m"] is None else f"{s['min_clearance_m']:.2f} m"
-    print(f"[{k}/{n}] {s['scenario']:11s} {s['controller']:12s} seed {s['seed']:2d}: "
+    log.info(f"[{k}/{n}] {s['scenario']:11s} {s['controller']:12s} seed {s['seed']:2d}: "
           f"{'success' if s['success'] else 'FAIL':7s} ({s['end']}), clearance {clear}, "
           f"beta {s['max_abs_sideslip_deg']:.1f} deg, solve {s['solve_ms']['mean']:.2f} ms  "
-          f"(elapsed {elapsed:.0f} s, ETA {eta:.0f} s)", flush=True)
+          f"(elapsed {elapsed:.0f} s, ETA {eta:.0f} s)")
     return s
 
 

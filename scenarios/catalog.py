@@ -80,10 +80,18 @@ def available() -> list[str]:
 
 
 def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a scenario TOML file by path, checked completely (module docstring)."""
+    """A built-in scenario by name, a scenario TOML file by path, checked completely (module docstring), or a
+    CommonRoad XML file (`scenarios.commonroad_io`)."""
     path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
     if not path.is_file():
         raise ValueError(f"unknown scenario {name_or_path!r}; built-in: {', '.join(available())}")
+    if path.suffix.lower() == ".xml":  # a CommonRoad scenario (optional extra `commonroad`)
+        from scenarios.commonroad_io import load_commonroad
+
+        try:
+            return load_commonroad(path)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from err
     try:
         with open(path, "rb") as fh:
             d = tomllib.load(fh)
@@ -282,6 +290,9 @@ OBSTACLE = {  # the fields of scenarios.world.Obstacle; OPTIONAL ones take its d
     "vy_mps": Key(number(), OPTIONAL),
     "start_s": Key(number(ge=0), OPTIONAL),
     "radius_m": Key(number(ge=0), OPTIONAL),  # 0: circumscribed circle of the box
+    "track": Key(array_of(row(number(), number(), number(), number(),
+                              rule="[t_s, x_m, y_m, heading_rad], finite numbers"), min_len=2,
+                          rule="an array of >= 2 [t_s, x_m, y_m, heading_rad] rows, t rising"), OPTIONAL),
 }
 OCCLUDER = {
     "polygon": Key(array_of(row(number(), number(), rule="[x_m, y_m], finite numbers"), min_len=3,

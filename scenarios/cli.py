@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -34,7 +35,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
         print(f"generated kernels in {directory} are up to date ({len(sources.sources)} sources)")
         return 0
     for path in sources.write(directory):
-        print(f"wrote {path}")
+        log.info(f"wrote {path}")
     return 0
 
 
@@ -66,7 +67,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.runner import run_one
 
     catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
-    out = _output_dir(args.out or f"results/{args.scenario}/{args.controller}")
+    if args.commonroad_solution and not args.scenario.lower().endswith(".xml"):
+        raise ValueError("--commonroad-solution needs a CommonRoad scenario (a .xml file)")
+    out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
     user = _user_files(args)
     mppi, nlp = _settings_for(args, user)
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
@@ -76,8 +79,31 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from scenarios.animate import animate_run
 
         for path in animate_run(out):
-            print(f"  wrote {path}")
+            log.info(f"  wrote {path}")
+    if args.commonroad_solution:
+        import numpy as np
+
+        from scenarios.commonroad_io import write_solution
+
+        trace = dict(np.load(out / "trace.npz"))
+        written = write_solution(args.scenario, trace, args.commonroad_solution)
+        log.info(f"  wrote {written} (CommonRoad solution)")
     return 0 if res.summary["success"] or not args.strict else 1
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from scenarios import catalog
+    from scenarios.commonroad_io import export_commonroad
+
+    scenario = catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise ValueError(f"{out}: its folder does not exist")
+    notes = export_commonroad(scenario, out)
+    log.info(f"wrote {out} (CommonRoad XML)")
+    for note in notes:
+        log.warning(f"  note: {note}")
+    return 0
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
@@ -91,9 +117,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.parent and not out.parent.exists():
         raise ValueError(f"--out {out}: its folder does not exist")
-    print(f"identify: constant-speed steering ramps at {args.speed:g} m/s, {args.ramp:g} deg/s, mu "
-          f"{', '.join(f'{m:g}' for m in mus)}")
-    ident, runs = identify(tuple(mus), args.speed, args.ramp, progress=print)
+    log.info(f"identify: constant-speed steering ramps at {args.speed:g} m/s, {args.ramp:g} deg/s, mu "
+             f"{', '.join(f'{m:g}' for m in mus)}")
+    ident, runs = identify(tuple(mus), args.speed, args.ramp, progress=log.info)
     print(f"  cornering stiffness front {ident.cornering_stiffness_front_npr:.0f} N/rad, rear "
           f"{ident.cornering_stiffness_rear_npr:.0f} N/rad; effective peak friction "
           + ", ".join(f"{v:.3f} at mu {m:g}" for m, v in sorted(ident.mu_fit.items())))
@@ -101,8 +127,8 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         line = "; ".join(f"{name}: a_y RMS {e['ay_rms']:.2f} m/s^2, sideslip RMS {e['beta_rms_deg']:.2f} deg"
                          for name, e in errs.items())
         print(f"  steady-state error at mu {mu:g}: {line}")
-    print(f"wrote {write_vehicle_toml(out, ident, args.speed, args.ramp)}")
-    print(f"wrote {plot_identification(ident, runs, out.with_suffix('.png'))}")
+    log.info(f"wrote {write_vehicle_toml(out, ident, args.speed, args.ramp)}")
+    log.info(f"wrote {plot_identification(ident, runs, out.with_suffix('.png'))}")
     return 0
 
 
@@ -110,14 +136,14 @@ def _cmd_animate(args: argparse.Namespace) -> int:
     from scenarios.animate import animate_run
 
     for path in animate_run(Path(args.run_dir), args.scenario, args.fps, args.every):
-        print(f"wrote {path}")
+        log.info(f"wrote {path}")
     return 0
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from scenarios.report import write_report
 
-    print(f"wrote {write_report(Path(args.directory))}")
+    log.info(f"wrote {write_report(Path(args.directory))}")
     return 0
 
 
@@ -261,7 +287,7 @@ def _cmd_plot_sweep(args: argparse.Namespace) -> int:
     from scenarios.sweep_figures import plot_sweep
 
     for path in plot_sweep(Path(args.directory), args.x, args.y, args.a, args.b):
-        print(f"wrote {path}")
+        log.info(f"wrote {path}")
     return 0
 
 
@@ -357,6 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="mmppi", description=__doc__)
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="also debug diagnostics on stderr (default: progress and notes)")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress or notes on stderr: only results (stdout), warnings and errors")
     from mmppi import __version__
 
     parser.add_argument("--version", action="version", version=f"mmppi {__version__}")
@@ -392,7 +422,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "mmppi-reroll (the nominal-reroll combination); nlp (default: %(default)s)")
     p.add_argument("--strict", action="store_true", help="exit 1 when the run does not succeed")
     p.add_argument("--animate", action="store_true", help="also write animation.gif (and .mp4 with ffmpeg)")
+    p.add_argument("--commonroad-solution", metavar="FILE",
+                   help="for a CommonRoad scenario: also write the driven trajectory as a CommonRoad "
+                        "solution file (default: none)")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("export", help="write a scenario as a CommonRoad XML file")
+    p.add_argument("scenario", help="a built-in scenario (see `mmppi scenarios`) or a scenario TOML file")
+    p.add_argument("out", help="the .xml file to write")
+    p.add_argument("--format", default="commonroad", choices=("commonroad",), help="(default: %(default)s)")
+    p.add_argument("--mu", type=float, help="override the road friction (not stored: CommonRoad has none)")
+    p.add_argument("--ttc", type=float, help="override the reveal TTC [s]")
+    p.add_argument("--speed", type=float, help="override the initial and reference speed [m/s]")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("identify", help="identify the prediction model's tyres by quasi-steady circular "
                                         "driving of the plant -> a vehicle file for --vehicle")
@@ -529,8 +571,25 @@ def _classify(err: BaseException) -> tuple[int, str]:
     return EXIT_FAILED, f"internal error {type(err).__name__}: {text} (run with --debug for the traceback)"
 
 
+log = logging.getLogger("mmppi")
+
+
+def _setup_logging(verbose: bool, quiet: bool) -> None:
+    """Diagnostics (progress, notes, files written) go to stderr through the "mmppi" logger; results and
+    tables stay on stdout, so `mmppi ... > results.txt` keeps only those."""
+    log = logging.getLogger("mmppi")
+    log.handlers[:] = [logging.StreamHandler(sys.stderr)]
+    log.handlers[0].setFormatter(logging.Formatter("%(message)s"))
+    log.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    log.propagate = False
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.verbose and args.quiet:
+        print("mmppi: error: -v and -q exclude each other", file=sys.stderr)
+        return 2
+    _setup_logging(args.verbose, args.quiet)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

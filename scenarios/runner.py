@@ -10,6 +10,7 @@ that claims anything; it is strict JSON (a non-finite number becomes null, with 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import tempfile
@@ -22,6 +23,8 @@ from scenarios import catalog
 from scenarios.actuation import DEFAULT_ACTUATION
 from scenarios.closed_loop import RunResult, run_closed_loop
 from scenarios.figures import plot_compare, plot_optimality, plot_snapshots, plot_timeseries
+
+log = logging.getLogger("mmppi")  # progress and notes: stderr via the CLI (-v/-q); results: stdout
 
 DEMO_SCENARIOS = ("dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu")
 
@@ -103,9 +106,9 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     `scenarios.user_files.UserFiles` of --vehicle / --settings (their task is used, the files are copied
     into `out_dir` and recorded in the summary)."""
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
-    say = print if verbose else None
+    say = log.info if verbose else None
     if verbose:
-        print(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
+        log.info(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
     task = user.task if user is not None and user.vehicle_path else None
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
                              settings=settings, faults=faults, actuation=actuation, optimality=optimality,
@@ -120,7 +123,7 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
         if user is not None:
             user.copy_into(out_dir)
         if verbose:
-            print(f"  wrote {out_dir}/summary.json, trace.npz, snapshots.png, timeseries.png")
+            log.info(f"  wrote {out_dir}/summary.json, trace.npz, snapshots.png, timeseries.png")
     return result
 
 
@@ -143,7 +146,7 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_setti
     written = ["compare.png", "timeseries.png"]
     if plot_optimality(results, out_dir / "optimality.png"):
         written.append("optimality.png")
-    print(f"  wrote {out_dir}/{', '.join(written)}")
+    log.info(f"  wrote {out_dir}/{', '.join(written)}")
     return results
 
 
@@ -198,12 +201,12 @@ def demo(out_dir: Path, controllers: tuple[str, ...] = ("mmppi", "mppi"), backen
             f"`{DEMO_SCENARIOS[0]}/{controllers[0]}/animation.gif`; all of it in `report.html`.\n")
     (out_dir / "README.md").write_text(text)
     print("\n" + table)
-    print(f"wrote {out_dir}/README.md")
+    log.info(f"wrote {out_dir}/README.md")
     from scenarios.animate import animate_run
     from scenarios.report import write_report
 
     first = out_dir / DEMO_SCENARIOS[0] / controllers[0]
     for path in animate_run(first):
-        print(f"wrote {path}")
-    print(f"wrote {write_report(out_dir, 'mmppi demo')}")
+        log.info(f"wrote {path}")
+    log.info(f"wrote {write_report(out_dir, 'mmppi demo')}")
     return out_dir / "README.md"

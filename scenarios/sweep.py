@@ -24,11 +24,11 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
 import platform
 import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,6 +37,8 @@ from typing import Any
 from scenarios import catalog
 from scenarios.actuation import ACTUATIONS, DEFAULT_ACTUATION
 from scenarios.runner import write_json_atomic
+
+log = logging.getLogger("mmppi")  # progress and notes: stderr via the CLI (-v/-q); results: stdout
 
 #: the grid's axes, in the order of a cell id
 AXES = ("scenario", "ttc_s", "mu", "speed_mps", "seed", "controller")
@@ -294,7 +296,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
     done = done_cells(out_dir)
     cells = spec.cells()
     todo = [c for c in cells if c["cell_id"] not in done]
-    say = print if progress else (lambda *a, **k: None)
+    say = log.info if progress else (lambda *a, **k: None)
     say(f"sweep: {len(cells)} cells, {len(cells) - len(todo)} already done in {out_dir}, {len(todo)} to run")
     commit = _commit()
     t0 = time.perf_counter()
@@ -306,7 +308,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
         say(f"{_bar(k, len(todo), t0)}  {row['scenario']} {row['controller']} "
             f"ttc {row['ttc_used_s']} mu {row['mu_used']} seed {row['seed']}: "
             f"{'success' if row['success'] else 'FAIL'} "
-            f"({row['end']}, clearance {'n/a' if clear is None else f'{clear:.2f} m'})", flush=True)
+            f"({row['end']}, clearance {'n/a' if clear is None else f'{clear:.2f} m'})")
         if on_result is not None:
             on_result(row)
 
@@ -346,8 +348,8 @@ def _run_on_dask(todo: list[dict[str, Any]], spec: SweepSpec, scheduler: str | N
             done += 1
             finished(future.result(), done)
     except KeyboardInterrupt:
-        say(f"\ninterrupted: {done} of {len(todo)} cells finished and kept; rerun the same command to "
-            "resume", file=sys.stderr)
+        log.warning(f"\ninterrupted: {done} of {len(todo)} cells finished and kept; rerun the same command "
+                    "to resume")
         client.cancel(futures)
         raise
     finally:

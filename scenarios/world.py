@@ -37,13 +37,25 @@ class Obstacle:
     vy_mps: float = 0.0
     start_s: float = 0.0  # moves from this time on (stands still before)
     radius_m: float = 0.0  # controller circle; 0 = circumscribed circle of the box
+    # optional recorded trajectory, rows (t_s, x_m, y_m, heading_rad) with rising t: the obstacle follows it
+    # (linear interpolation, held before the first and after the last row) instead of its constant velocity
+    track: tuple[tuple[float, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         """Checks every field (numbers finite, sizes > 0, radius >= 0) and fills in the default radius."""
         if not isinstance(self.name, str):
             raise ValueError(f"Obstacle name = {self.name!r}: must be a string")
+        if self.track:
+            track = np.asarray(self.track, dtype=float)
+            if track.ndim != 2 or track.shape[1] != 4 or len(track) < 2 or not np.all(np.isfinite(track)):
+                raise ValueError(f"Obstacle {self.name!r}: track must be >= 2 finite rows (t_s, x_m, y_m, "
+                                 "heading_rad)")
+            if not np.all(np.diff(track[:, 0]) > 0):
+                raise ValueError(f"Obstacle {self.name!r}: track times must rise strictly")
+            track[:, 3] = np.unwrap(track[:, 3])
+            object.__setattr__(self, "track", tuple(map(tuple, track.tolist())))
         for f in fields(self):
-            if f.name == "name":
+            if f.name in ("name", "track"):
                 continue
             value = getattr(self, f.name)
             # bool is an int subclass, but `x_m = true` is a mistake, not 1 m
@@ -60,15 +72,30 @@ class Obstacle:
             object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m, self.width_m))
 
     def centre(self, t_s: float) -> np.ndarray:
+        if self.track:
+            tr = np.asarray(self.track)
+            return np.array([np.interp(t_s, tr[:, 0], tr[:, 1]), np.interp(t_s, tr[:, 0], tr[:, 2])])
         moving = max(t_s - self.start_s, 0.0)
         return np.array([self.x_m + self.vx_mps * moving, self.y_m + self.vy_mps * moving])
 
     def velocity(self, t_s: float) -> np.ndarray:
+        if self.track:  # the slope of the interpolated segment; zero outside the recording
+            tr = np.asarray(self.track)
+            if not tr[0, 0] <= t_s < tr[-1, 0]:
+                return np.zeros(2)
+            i = int(np.searchsorted(tr[:, 0], t_s, side="right")) - 1
+            return (tr[i + 1, 1:3] - tr[i, 1:3]) / (tr[i + 1, 0] - tr[i, 0])
         return np.array([self.vx_mps, self.vy_mps]) if t_s >= self.start_s else np.zeros(2)
+
+    def heading(self, t_s: float) -> float:
+        if self.track:
+            tr = np.asarray(self.track)
+            return float(np.interp(t_s, tr[:, 0], tr[:, 3]))
+        return self.heading_rad
 
     def polygon(self, t_s: float) -> np.ndarray:
         """(4, 2) corners of the true shape at time t."""
-        return box_corners(self.centre(t_s), self.heading_rad, self.length_m, self.width_m)
+        return box_corners(self.centre(t_s), self.heading(t_s), self.length_m, self.width_m)
 
 
 def body_corners_world(x_m: float, y_m: float, psi_rad: float, veh: VehicleParams) -> np.ndarray:

@@ -35,6 +35,18 @@ def test_run_and_compare_write_their_files(tmp_path, capsys):
     assert "->" in capsys.readouterr().out  # the result line of each run is printed
 
 
+def test_results_on_stdout_progress_on_stderr_and_quiet_silences_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", "curve", "--samples", "64", "--speed", "15", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "->" in cap.out and "wrote" not in cap.out  # the result line; the notes go to stderr
+    assert "t = " in cap.err and "wrote" in cap.err
+    assert main(["-q", "run", "curve", "--samples", "64", "--speed", "15", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "->" in cap.out and cap.err == ""
+    assert main(["-v", "-q", "scenarios"]) == 2
+
+
 def test_bad_input_is_a_clear_error(capsys):
     assert main(["run", "no-such-scenario"]) == 2
     assert "unknown scenario" in capsys.readouterr().err

@@ -73,7 +73,7 @@ def test_killed_sweep_resumes_with_one_row_per_cell(tmp_path):
     assert 1 <= first < 4, f"{first} cells finished before the kill"
     rerun = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
-    assert f"4 cells, {first} already done" in rerun.stdout
+    assert f"4 cells, {first} already done" in rerun.stderr  # progress goes to stderr (the CLI log)
     import pandas as pd
 
     df = pd.read_parquet(out / "runs.parquet")
