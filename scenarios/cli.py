@@ -350,8 +350,8 @@ def _add_fault_option(p: argparse.ArgumentParser) -> None:
 def _add_user_file_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vehicle", metavar="FILE.toml|NAME",
                    help="the prediction model's [vehicle] fields, [limits], [weights] "
-                        "(scenarios/user_files.py), or plant-slope (the default) or identified "
-                        "(`mmppi identify`'s car, shipped)")
+                        "(scenarios/user_files.py), or identified (the default: `mmppi identify`'s car, "
+                        "shipped) or plant-slope (the tyre slope copied, the earlier default)")
     p.add_argument("--settings", metavar="FILE.toml",
                    help="controller settings: [mppi] (MPPISettings) and/or [nlp] (NLPSettings) tables")
 

@@ -213,9 +213,9 @@ def identified_vehicle(ident: Identified, mu: float) -> Any:
     """The prediction vehicle on friction mu with the identified stiffnesses."""
     import dataclasses
 
-    from scenarios.prediction_params import prediction_vehicle
+    from scenarios.prediction_params import slope_vehicle
 
-    return dataclasses.replace(prediction_vehicle(mu),
+    return dataclasses.replace(slope_vehicle(mu),
                                cornering_stiffness_front_npr=ident.cornering_stiffness_front_npr,
                                cornering_stiffness_rear_npr=ident.cornering_stiffness_rear_npr)
 
@@ -224,14 +224,14 @@ def curve_errors(ident: Identified, runs: list[Manoeuvre]) -> dict[float, dict[s
     """Per road friction, for the identified and the copied ("plant-slope") stiffnesses, both with the road's
     mu: RMS and max error of the prediction model's steady-state a_y [m/s^2] and sideslip [deg] against the
     plant's, at the plant's quasi-steady samples."""
-    from scenarios.prediction_params import prediction_vehicle
+    from scenarios.prediction_params import slope_vehicle
 
     out: dict[float, dict[str, dict[str, float]]] = {}
     for m in runs:
         sel = slice(None, None, max(1, len(m.steer_rad) // 60))
         out[m.mu] = {}
         for name, veh in (("identified", identified_vehicle(ident, m.mu)),
-                          ("plant-slope", prediction_vehicle(m.mu))):
+                          ("plant-slope", slope_vehicle(m.mu))):
             c = steady_state_curves(veh, m.mu, m.speed_mps, m.steer_rad[sel])
             e_ay, e_b = c["ay_mps2"] - m.ay_mps2[sel], np.degrees(c["sideslip_rad"] - m.sideslip_rad[sel])
             out[m.mu][name] = {"ay_rms": float(np.sqrt(np.mean(e_ay ** 2))),
@@ -250,7 +250,7 @@ def plot_identification(ident: Identified, runs: list[Manoeuvre], path: str | Pa
     import matplotlib.pyplot as plt
 
     from scenarios.plant_params import PlantParams
-    from scenarios.prediction_params import prediction_vehicle
+    from scenarios.prediction_params import slope_vehicle
 
     fig, (a1, a2, a3) = plt.subplots(1, 3, figsize=(15, 4.5))
     fzf, fzr = PlantParams().chassis.static_axle_loads_n
@@ -258,7 +258,7 @@ def plot_identification(ident: Identified, runs: list[Manoeuvre], path: str | Pa
         a1.plot(np.degrees(m.steer_rad), m.ay_mps2, ".", color=colour, ms=2, label=f"plant, mu {m.mu:g}")
         a2.plot(m.ay_mps2, np.degrees(m.sideslip_rad), ".", color=colour, ms=2)
         for name, veh, ls in (("identified", identified_vehicle(ident, m.mu), "-"),
-                              ("plant-slope", prediction_vehicle(m.mu), "--")):
+                              ("plant-slope", slope_vehicle(m.mu), "--")):
             c = steady_state_curves(veh, m.mu, m.speed_mps, m.steer_rad[::5])
             a1.plot(np.degrees(m.steer_rad[::5]), c["ay_mps2"], ls, color=colour, label=f"model {name}")
             a2.plot(c["ay_mps2"], np.degrees(c["sideslip_rad"]), ls, color=colour)

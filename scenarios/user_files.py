@@ -1,7 +1,8 @@
 """The user's own files on the command line: `--vehicle FILE.toml` and `--settings FILE.toml`.
 
 **Vehicle file** (tables `[vehicle]`, `[limits]`, `[weights]`, each optional; `model.params`), or a preset
-name (`VEHICLE_PRESETS`): `plant-slope` (the default) or `identified` (the result of `mmppi identify`):
+name (`VEHICLE_PRESETS`): `identified` (the default: the result of `mmppi identify`, nothing replaced) or
+`plant-slope` (the stiffnesses copied from the plant tyre's slope at zero slip, the earlier default):
 
 * `[vehicle]`: fields of `VehicleParams` that replace those of the prediction model, which are otherwise
   taken from the plant car (`scenarios.prediction_params.prediction_vehicle`). `mu` is the controller's
@@ -28,11 +29,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-#: `--vehicle NAME` presets: "plant-slope" (the default: the plant's tyre slope at zero slip, nothing
-#: replaced) and "identified" (`mmppi identify` with its defaults, shipped with the package)
+#: `--vehicle NAME` presets: "identified" (the default, nothing replaced: `mmppi identify` with its
+#: defaults, shipped with the package) and "plant-slope" (the plant tyre's slope at zero slip; a test checks
+#: the shipped file against `scenarios.prediction_params.axle_cornering_stiffness_npr`)
 VEHICLE_PRESETS: dict[str, Path | None] = {
-    "plant-slope": None,
-    "identified": Path(__file__).with_name("data") / "vehicles" / "identified.toml",
+    "identified": None,
+    "plant-slope": Path(__file__).with_name("data") / "vehicles" / "plant-slope.toml",
 }
 
 

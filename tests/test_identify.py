@@ -61,10 +61,10 @@ def test_identify_command_errors(capsys):
 
 
 def test_the_shipped_identified_vehicle_is_what_identify_writes(identified, tmp_path):
-    from scenarios.user_files import VEHICLE_PRESETS
+    from scenarios.prediction_params import IDENTIFIED_FILE
 
     ident, _ = identified
     fresh = write_vehicle_toml(tmp_path / "car.toml", ident, 15.0, 0.5).read_text()
-    assert VEHICLE_PRESETS["identified"].read_text() == fresh, (
+    assert IDENTIFIED_FILE.read_text() == fresh, (
         "scenarios/data/vehicles/identified.toml is stale: run `mmppi identify --out "
         "scenarios/data/vehicles/identified.toml`")

@@ -97,9 +97,23 @@ def test_the_example_files_load():
 
 
 def test_vehicle_presets(tmp_path):
+    from scenarios.plant_params import PlantParams
+    from scenarios.prediction_params import (
+        axle_cornering_stiffness_npr,
+        identified_stiffness_npr,
+        prediction_vehicle,
+    )
     from scenarios.user_files import UserFiles
 
-    assert UserFiles.load("plant-slope", None).vehicle_path is None  # the default, nothing replaced
-    ident = UserFiles.load("identified", None)
-    assert ident.vehicle_path.name == "identified.toml"
-    assert set(dict(ident.task.vehicle)) == {"cornering_stiffness_front_npr", "cornering_stiffness_rear_npr"}
+    assert UserFiles.load("identified", None).vehicle_path is None  # the default, nothing replaced
+    default = prediction_vehicle(1.0)
+    assert (default.cornering_stiffness_front_npr, default.cornering_stiffness_rear_npr) == \
+        identified_stiffness_npr()
+    slope = UserFiles.load("plant-slope", None)
+    assert slope.vehicle_path.name == "plant-slope.toml"
+    copied = dict(slope.task.vehicle)
+    assert set(copied) == {"cornering_stiffness_front_npr", "cornering_stiffness_rear_npr"}
+    # the shipped file is the slope of the plant tyre (to its 0.1 N/rad rounding)
+    c_f, c_r = axle_cornering_stiffness_npr(PlantParams())
+    assert abs(copied["cornering_stiffness_front_npr"] - c_f) < 0.1
+    assert abs(copied["cornering_stiffness_rear_npr"] - c_r) < 0.1
