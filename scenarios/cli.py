@@ -578,10 +578,25 @@ def _setup_logging(verbose: bool, quiet: bool) -> None:
     """Diagnostics (progress, notes, files written) go to stderr through the "mmppi" logger; results and
     tables stay on stdout, so `mmppi ... > results.txt` keeps only those."""
     log = logging.getLogger("mmppi")
-    log.handlers[:] = [logging.StreamHandler(sys.stderr)]
+    log.handlers[:] = [_StderrHandler()]
     log.handlers[0].setFormatter(logging.Formatter("%(message)s"))
     log.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
-    log.propagate = False
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever `sys.stderr` is when a record is emitted (not the stream of the first call), so
+    a redirected or replaced stderr (a test's capture, a caller's redirect) is always the one written."""
+
+    def __init__(self) -> None:
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):  # noqa: ANN201 - logging's attribute
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:  # noqa: ANN001 - set by StreamHandler.__init__; the property wins
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:

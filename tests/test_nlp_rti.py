@@ -109,6 +109,7 @@ def test_cli_nlp_settings_file_and_solver(tmp_path, capsys):
     assert summary["nlp_solver"] == "sqp-rti" and summary["nlp_derivatives"] == "generated"
     bad = tmp_path / "bad.toml"
     bad.write_text('[nlp]\nmax_iter = 0\n')
+    capsys.readouterr()  # the good run's progress (stderr) is not part of the error
     assert main(["run", "dlc-low-mu", "--controller", "nlp", "--nlp-settings", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "NLPSettings.max_iter" in err and err.count("\n") == 1

@@ -3,6 +3,7 @@ no wrong success, bad input rejected where it enters, the controller never raise
 answers with one line and an exit code."""
 
 import json
+import logging
 import math
 import warnings
 
@@ -85,14 +86,17 @@ def test_an_interrupted_campaign_leaves_no_stale_table(tmp_path, monkeypatch):
     assert not (tmp_path / "results.md").exists()
 
 
-def test_a_campaign_writes_summaries_and_the_table(tmp_path, capsys):
-    rows = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)
+def test_a_campaign_writes_summaries_and_the_table(tmp_path, caplog):
+    with caplog.at_level(logging.INFO, logger="mmppi"):
+        rows = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)
     assert len(rows) == 1 and (tmp_path / "curve" / "mppi" / "seed0" / "summary.json").exists()
     assert "| curve | mppi | " in (tmp_path / "results.md").read_text()
     assert (tmp_path / "sweep" / "runs.parquet").exists()  # a campaign is a sweep over seeds
-    assert "[1/1] curve" in capsys.readouterr().out
-    again = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)  # resumes: nothing reruns
-    assert again == rows and "[1/1]" not in capsys.readouterr().out
+    assert "[1/1] curve" in caplog.text  # the progress line, through the "mmppi" logger (stderr in the CLI)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="mmppi"):
+        again = run_campaign(tmp_path, ("curve",), ("mppi",), seeds=1, samples=64)  # resumes: nothing reruns
+    assert again == rows and "[1/1]" not in caplog.text
 
 
 @pytest.mark.parametrize("row", [[30.0, np.nan, 0.0, 0.0, 1.0], [np.inf, 0.0, 0.0, 0.0, 1.0],
