@@ -4,6 +4,7 @@
 # machine from the repo root with build/casadi_slim (bash tools/casadi_slim.sh) and
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
 #   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
+# The missing Python packages travel as wheels: bash tools/gpu_wheels.sh (writes .whl/, carry it too).
 set -u
 # Packages the device image lacks (dask/distributed for the campaign, daqp for SQP-RTI, pytorch_mppi and its
 # two helpers for the peers) travel as wheels in .whl
