@@ -57,7 +57,7 @@ from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import MPPISettings
 from mmppi.task import ControllerTask
 from mmppi.weights import mode_shares, overall_ess, temperature
-from mmppi.workspace import RolloutWorkspace
+from mmppi.workspace import RolloutWorkspace, to_host
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX, Input
@@ -136,10 +136,6 @@ class _SamplingController:
         return self.task.layout
 
     # --- small helpers ----------------------------------------------------------------------------
-    @staticmethod
-    def _host(a: Any) -> np.ndarray:
-        return a.get() if hasattr(a, "get") else np.asarray(a)
-
     def reset(self, u_init: np.ndarray | None = None) -> None:
         """Forget the previous solution (last plan zeros, or the given (T, nu) sequence) and any encounter."""
         T = self.settings.horizon
@@ -244,7 +240,7 @@ class MPPI(_SamplingController):
         if stats is None:
             return self._fallback(x, "every rollout cost is non-finite", t0)
         t = time.perf_counter()
-        mean = self._host(stats.mean).astype(float)
+        mean = to_host(stats.mean).astype(float)
         plot_u, blocks = self.ws.plot_samples(["prior"], counts)
         cost, traj, plot = self.ws.reroll(mean[None], ["nominal"], plot_u)
         timings["reroll"] = 1e3 * (time.perf_counter() - t)
@@ -311,7 +307,7 @@ class MultiModalMPPI(_SamplingController):
         t = time.perf_counter()
         plot_u, blocks = self.ws.plot_samples(names, counts)
         plot_modes = np.array([MODES.index(names[b]) for b in blocks], dtype=int)
-        means_h = self._host(self.ws.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all modes
+        means_h = to_host(self.ws.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all modes
         combine = self._combine_paper if s.combination == "paper" else self._combine_nominal_reroll
         u_plan, x_plan, plan_cost, shares, costs, trajs, plot, guard = combine(ok, means_h, lam, plot_u)
         timings["combine"] = 1e3 * (time.perf_counter() - t)

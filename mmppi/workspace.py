@@ -82,10 +82,14 @@ class RolloutWorkspace:
         n_p, M = layout.size, len(self.modes)
         self._w = layout.slice("weights")
         # staging: [x | means | p] on the host; its device copy (the same array on the CPU) holds the views
-        self._sizes = (NX, M * self.T * NU, n_p)
-        self._stage_h = np.zeros(sum(self._sizes), dtype=dt)
+        self._stage_h = np.zeros(NX + M * self.T * NU + n_p, dtype=dt)
         self._stage = self._stage_h if xp is np else xp.asarray(self._stage_h)
         a, b = NX, NX + M * self.T * NU
+        self._x_h, self._means_h, self._p_h = (
+            self._stage_h[:a],
+            self._stage_h[a:b].reshape(M, self.T, NU),
+            self._stage_h[b:],
+        )
         self.x, self.means, self._p_dev = (
             self._stage[:a],
             self._stage[a:b].reshape(M, self.T, NU),
@@ -95,6 +99,7 @@ class RolloutWorkspace:
         roles = [role_weights[r] for r in self.roles for _ in range(self.S)]
         self.r_p_rows = self._rows(roles + [role_weights[self.roles[0]]])  # last row: the plot samples
         self.r_means = xp.zeros((len(self.roles) * self.S + 1, self.T, NU), dtype=dt)
+        self._r_means_h = self.r_means if xp is np else np.zeros(self.r_means.shape, dtype=dt)
         self.u_lo, self.u_hi = xp.asarray(np.asarray(u_lo, dt)), xp.asarray(np.asarray(u_hi, dt))
         self.eps = sampler.empty(self.K)
         self.out = ev.alloc(self.K, want_u=True)
@@ -116,15 +121,12 @@ class RolloutWorkspace:
         """Stage this step's state (nx,), nominal parameter vector (np,) and the active modes' means
         {mode: (T, nu)}; one host-to-device copy on the GPU. The weight block of `p` is ignored (each row
         keeps its mode's)."""
-        a, b, _ = np.cumsum(self._sizes)
-        h = self._stage_h
-        h[:a] = x
-        stage_means = h[a:b].reshape(len(self.modes), self.T, NU)
+        self._x_h[:] = x
         for name, u in means.items():
-            stage_means[self.modes.index(name)] = u
-        h[b:] = p
+            self._means_h[self.modes.index(name)] = u
+        self._p_h[:] = p
         if self.xp is not np:
-            self._stage.set(h)
+            self._stage.set(self._stage_h)
         w, pd = self._w, self._p_dev
         for rows in (self.p_rows, self.r_p_rows):
             rows[:, : w.start] = pd[: w.start]
@@ -236,12 +238,9 @@ class RolloutWorkspace:
                 raise ValueError(f"more than {S} sequences under role {role!r} in one re-roll")
             slots[i] = self.roles.index(role) * S + used[role]
             used[role] += 1
-        means_h = np.zeros((len(self.roles) * S + 1, self.T, NU), dtype=self.dtype)
-        means_h[slots] = seqs
-        if xp is np:
-            self.r_means[:] = means_h
-        else:
-            self.r_means.set(means_h)
+        self._r_means_h[slots] = seqs  # the other slots are not referenced by this call's groups
+        if xp is not np:
+            self.r_means.set(self._r_means_h)
         cols = n + n_plot
         if cols not in self._r_buffers:
             self._r_buffers[cols] = (
@@ -264,10 +263,11 @@ class RolloutWorkspace:
             want_traj=True,
             out=out,
         )
-        cost = _host(res.cost).astype(float)
-        traj = np.moveaxis(_host(res.traj).astype(float), 2, 0)  # (n + n_plot, T+1, nx)
+        cost = to_host(res.cost).astype(float)
+        traj = np.moveaxis(to_host(res.traj).astype(float), 2, 0)  # (n + n_plot, T+1, nx)
         return cost[:n], traj[:n], traj[n:]
 
 
-def _host(a: Any) -> np.ndarray:
+def to_host(a: Any) -> np.ndarray:
+    """A numpy array of `a` (numpy or CuPy)."""
     return a.get() if hasattr(a, "get") else np.asarray(a)

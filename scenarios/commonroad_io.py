@@ -80,8 +80,7 @@ def fit_path(points: np.ndarray, max_pieces: int = MAX_PIECES) -> tuple[Referenc
     psi = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))  # heading of each chord, at its midpoint
     s_mid = np.cumsum(ds) - 0.5 * ds
     n = len(psi)
-    # cost[i, j]: squared heading residual of a linear heading (constant curvature) fit over chords i..j-1
-    S = np.r_[0, np.cumsum(np.ones(n))]
+    # prefix sums: a linear heading (constant curvature) fit over any chords i..j-1 in O(1)
     Sx, Sy = np.r_[0, np.cumsum(s_mid)], np.r_[0, np.cumsum(psi)]
     Sxx, Sxy, Syy = (
         np.r_[0, np.cumsum(s_mid**2)],
@@ -91,7 +90,7 @@ def fit_path(points: np.ndarray, max_pieces: int = MAX_PIECES) -> tuple[Referenc
 
     def fit(i: int, j: int) -> tuple[float, float, float]:
         """(squared heading residual, slope = curvature, heading at s = 0) of chords i..j-1."""
-        m = S[j] - S[i]
+        m = j - i
         sx, sy, sxx, sxy, syy = (
             Sx[j] - Sx[i],
             Sy[j] - Sy[i],
