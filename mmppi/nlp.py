@@ -3,9 +3,14 @@
 
 The problem (`mmppi.nlp_problem`) is built once, parametric in the initial state and the parameter vector
 `p` of `model.layout`, and solved every control step warm-started from the previous solution shifted one
-step (primal and dual). A failed solve (infeasible, iteration or time limit, non-finite) gives the
-previous plan shifted, flagged `fallback=True` with the solver's status; without a previous plan, maximum
-braking with the steering held. The step returns the same `Plan` as the MPPI controllers. See docs/nlp.md.
+step (primal and dual). A failed solve (infeasible, non-finite, an error) gives the previous plan shifted,
+flagged `fallback=True` with the solver's status; without a previous plan, maximum braking with the
+steering held. A solve that stops at IPOPT's iteration or time limit (`NLPSettings.unconverged = "best"`,
+the default) applies the better of its last iterate and that fallback, both rolled out from the state on
+the model: an overlap-free one before an overlapping one, then the lower smooth cost; an applied iterate
+is flagged `converged=False`, not `fallback`. With `max_wall_time_s` at the control period this is IPOPT
+as a real-time controller (`examples/nlp_realtime.toml`). The step returns the same `Plan` as the MPPI
+controllers. See docs/nlp.md.
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ DERIVATIVES = ("generated", "casadi")
 DEFAULT_ITERATIONS = {"ipopt": 100, "sqp-rti": 1, "fatrop": 100}
 #: IPOPT / FATROP return statuses that count as a solution (besides stats["success"])
 ACCEPTED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: IPOPT statuses of a solve stopped by its limits: its last iterate may still be applied (`unconverged`)
+LIMIT_STATUS = ("Maximum_Iterations_Exceeded", "Maximum_WallTime_Exceeded", "Maximum_CpuTime_Exceeded")
+#: what a solve stopped by its limits applies (`NLPSettings.unconverged`)
+UNCONVERGED = ("best", "fallback")
 
 
 @dataclass(frozen=True)
@@ -57,6 +66,8 @@ class NLPSettings(ControllerSettings):
     rti_slack_weight: "sqp-rti": L1 weight of the slack of a linearised collision constraint [1/m^2].
     hard_obstacles: no overlap of an ego circle with an obstacle as hard constraints (besides the cost's
         safety-distance penalty); False: the obstacles are penalties only (docs/nlp.md).
+    unconverged: what an IPOPT solve stopped at its iteration or time limit applies: "best" (default) the
+        better of its last iterate and the fallback (module docstring), "fallback" always the fallback.
     """
 
     TOML_TABLE: ClassVar[str] = "nlp"
@@ -75,6 +86,7 @@ class NLPSettings(ControllerSettings):
     hard_obstacles: bool = True
     rti_hessian_floor: float = 1e-6
     rti_slack_weight: float = 1e4
+    unconverged: str = "best"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -83,6 +95,8 @@ class NLPSettings(ControllerSettings):
             raise bad("solver", f"one of {SOLVERS}")
         if self.mu_strategy not in ("adaptive", "monotone"):
             raise bad("mu_strategy", "'adaptive' or 'monotone'")
+        if self.unconverged not in UNCONVERGED:
+            raise bad("unconverged", f"one of {UNCONVERGED}")
         if self.derivatives not in DERIVATIVES:
             raise bad("derivatives", f"one of {DERIVATIVES}")
         if self.solver == "fatrop" and self.derivatives != "casadi":
@@ -113,6 +127,16 @@ class NLPSettings(ControllerSettings):
     @property
     def iterations(self) -> int:
         return DEFAULT_ITERATIONS[self.solver] if self.max_iter is None else self.max_iter
+
+
+def prefer_iterate(iterate_free: bool, iterate_cost: float, fallback_free: bool, fallback_cost: float) -> bool:
+    """Whether an unconverged solve's last iterate beats the fallback: overlap-free before overlapping, then
+    the lower smooth cost (a non-finite cost never wins; both rolled out from the same state)."""
+    if not math.isfinite(iterate_cost):
+        return False
+    if iterate_free != fallback_free:
+        return iterate_free
+    return not math.isfinite(fallback_cost) or iterate_cost < fallback_cost
 
 
 def _shift_rows(a: np.ndarray) -> np.ndarray:
@@ -186,7 +210,8 @@ class NLPController:
         return tr.pack(X, U), {}
 
     def _plan(self, x: np.ndarray, obs: np.ndarray, U: np.ndarray, X: np.ndarray, cost: float,
-              fallback: bool, status: str, timings: dict[str, float], t0: float) -> Plan:
+              fallback: bool, status: str, timings: dict[str, float], t0: float,
+              converged: bool = True) -> Plan:
         s = self.settings
         U = np.clip(U, self.u_lo, self.u_hi)
         self.u_last, self.x_last = U, X
@@ -196,7 +221,7 @@ class NLPController:
         return Plan(u_applied=U[0].copy(), u_plan=U, x_plan=X, cost=cost, modes=(mode,),
                     selected="fallback" if fallback else "nlp",
                     rollouts=np.zeros((0, s.horizon + 1, NX)), rollout_modes=np.zeros(0, int),
-                    fallback=fallback, status=status, timings_ms=timings,
+                    fallback=fallback, status=status, timings_ms=timings, converged=converged,
                     critical_obstacle=None if enc is None else enc.index,
                     tcpa_s=math.inf if enc is None else enc.tcpa_s)
 
@@ -221,6 +246,7 @@ class NLPController:
         `shift=False` re-solves from the last solution unshifted (a further solve at the same time).
         """
         t0 = time.perf_counter()
+        ns = self.settings
         timings: dict[str, float] = {}
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (NX,):
@@ -246,16 +272,49 @@ class NLPController:
         cost = float(res["f"])
         if ok and not (np.all(np.isfinite(w)) and math.isfinite(cost)):
             status, ok = "non-finite solution", False
+        timings["iterations"] = float(stats.get("iter_count", float("nan")))
+        if not ok and ns.solver == "ipopt" and ns.unconverged == "best" and status in LIMIT_STATUS \
+                and np.all(np.isfinite(w)):
+            plan = self._best_of_iterate_and_fallback(x, obs, p, w, res, status, shift, timings, t0)
+            if plan is not None:
+                return plan
         if not ok:
             return self._fallback(x, obs, p, status, shift, timings, t0)
         X, U = self.problem.unpack(w)
-        self.lam_w, self.lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
-        self.solved_last = True
-        timings["iterations"] = float(stats.get("iter_count", float("nan")))
+        self._keep_duals(res)
         for phase in ("preparation", "feedback"):  # sqp-rti
             if f"t_{phase}_ms" in stats:
                 timings[phase] = float(stats[f"t_{phase}_ms"])
         return self._plan(x, obs, U, X, cost, False, status, timings, t0)
+
+    def _keep_duals(self, res: dict[str, Any]) -> None:
+        self.lam_w, self.lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
+        self.solved_last = True
+
+    def _best_of_iterate_and_fallback(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray, w: np.ndarray,
+                                      res: dict[str, Any], status: str, shift: bool,
+                                      timings: dict[str, float], t0: float) -> Plan | None:
+        """The plan of a solve stopped at its limits when its last iterate beats the fallback (module
+        docstring), else None. Both input sequences are rolled out from x on the model: the applied plan is
+        never worse on the model than the fallback would have been. The next solve starts from the
+        iterate and its multipliers (IPOPT goes on where it stopped)."""
+        tr = self.problem
+        X_iter, U_iter = tr.unpack(w)
+        U_iter = np.clip(U_iter, self.u_lo, self.u_hi)
+        U_fb = np.clip(self._fallback_inputs(x, shift), self.u_lo, self.u_hi)
+        X_it, J_it = tr.roll(x, U_iter, p)
+        X_fb, J_fb = tr.roll(x, U_fb, p)
+        if not (math.isfinite(J_it) and np.all(np.isfinite(X_it))):
+            return None
+        free_it, free_fb = tr.min_overlap_margin(X_it, p) >= 0, tr.min_overlap_margin(X_fb, p) >= 0
+        if not prefer_iterate(free_it, J_it, free_fb, J_fb):
+            return None
+        self._keep_duals(res)
+        plan = self._plan(x, obs, U_iter, X_it, J_it, False,
+                          f"{status}; last iterate applied (cost {J_it:.4g} against the fallback's {J_fb:.4g})",
+                          timings, t0, converged=False)
+        self.x_last = X_iter  # IPOPT's own iterate (with its defects) continues best with its multipliers
+        return plan
 
     def _status(self, stats: dict[str, Any], solve_ms: float) -> tuple[str, bool]:
         """(the solver's return status, whether the result counts as a solution)."""
@@ -267,4 +326,4 @@ class NLPController:
         return status, ok
 
 
-__all__ = ["NLPController", "NLPSettings", "SOLVERS"]
+__all__ = ["NLPController", "NLPSettings", "SOLVERS", "prefer_iterate"]

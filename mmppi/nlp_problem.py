@@ -46,6 +46,8 @@ class Transcription:
     `ih` (T, n_h) the collision inequalities h >= 0 on x_{k+1} (n_h = 0 without hard obstacles).
     `lbg`, `ubg`: the bounds of g.
     `rollout`: (x0[nx], U[nu, T], p) -> (X[nx, T+1], cost) — the same smooth step, single shooting.
+    `overlap`: (X[nx, T+1], p) -> the smallest collision margin h over the stages 1..T and every active
+    obstacle slot and ego circle [m^2] (< 0: an overlap), whether or not the NLP has `hard_obstacles`.
     `step`: the model's smooth step `(x, u, k, p) -> (x_next, cost)`; `layout` its parameter layout.
     """
 
@@ -59,6 +61,7 @@ class Transcription:
     lbg: np.ndarray
     ubg: np.ndarray
     rollout: ca.Function
+    overlap: ca.Function
     step: ca.Function
     layout: Any
 
@@ -90,6 +93,10 @@ class Transcription:
         """States (T+1, nx) and smooth cost of the input sequence U (T, nu) from x0."""
         X, cost = self.rollout(x0, U.T, p)
         return np.asarray(X).T.copy(), float(cost)
+
+    def min_overlap_margin(self, X: np.ndarray, p: np.ndarray) -> float:
+        """The smallest collision margin of the trajectory X (T+1, nx) [m^2]; < 0: it overlaps an obstacle."""
+        return float(self.overlap(X.T, p))
 
 
 def _collision(x_next: ca.SX, k: int, p: ca.SX, layout: Any) -> list[ca.SX]:
@@ -145,7 +152,12 @@ def transcribe(horizon: int, n_obstacles: int, n_path_segments: int,
         total += c
     rollout = ca.Function("nlp_rollout", [x0, U, p], [ca.horzcat(*traj), total], ["x0", "U", "p"],
                           ["X", "cost"])
-    return Transcription(T, n_p, nlp, ix, iu, np.array(ig), ih_arr, lbg, ubg, rollout, sm.fn, sm.layout)
+    X = ca.SX.sym("X", NX, T + 1)
+    margins = [m for k in range(T) for m in _collision(X[:, k + 1], k, p, sm.layout)]
+    overlap = ca.Function("nlp_overlap", [X, p], [ca.mmin(ca.vertcat(*margins)) if margins else ca.SX(math.inf)],
+                          ["X", "p"], ["margin"])
+    return Transcription(T, n_p, nlp, ix, iu, np.array(ig), ih_arr, lbg, ubg, rollout, overlap, sm.fn,
+                         sm.layout)
 
 
 def stage_functions(tr: Transcription) -> list[ca.Function]:

@@ -62,6 +62,8 @@ class Plan:
         rollouts: (n, T+1, nx) a few sampled rollouts for figures; rollout_modes (n,) their mode index.
         fallback: True when the step could not plan (non-finite state or costs, an error): maximum braking,
             steering held. `status` says why.
+        converged: False when an NLP solve stopped at its iteration or time limit and its last iterate was
+            applied (`mmppi.nlp`); True otherwise (the sampling controllers always).
         timings_ms: wall time of the parts of the step.
         critical_obstacle, tcpa_s: the most critical perceived obstacle's row and TCPA.
         modes_active_reason: why the extra modes were active ("tcpa", "latched") or "" when they were not.
@@ -79,6 +81,7 @@ class Plan:
     rollout_modes: np.ndarray
     fallback: bool = False
     status: str = "ok"
+    converged: bool = True
     timings_ms: dict[str, float] = field(default_factory=dict)
     critical_obstacle: int | None = None
     tcpa_s: float = float("inf")

@@ -13,7 +13,9 @@ Per scenario and controller the table gives: successes with a 95 % Wilson interv
 road, losses of control, the paper's behaviours (stops before the first obstacle; the brake mode's share
 reaching 5 % after the reveal; the median speed at the first obstacle; passing it faster than the initial
 speed), the minimum clearance (min / median), the peak sideslip (max / median), the median effective sample
-size after the reveal, and solve times (mean of the runs' means, worst p99).
+size after the reveal, and solve times (mean of the runs' means, worst p99). A second table gives the real-time
+view per scenario and controller: the steps that fell back, the NLP steps that applied an unconverged
+iterate (`mmppi.nlp`), and the solve time [ms] (mean of the means, worst p99, worst max).
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
     done = done_cells(cells_dir)
     rows = [done[c["cell_id"]]["summary"] for c in spec.cells()]
-    table = aggregate_table(rows)
+    table = aggregate_table(rows) + "\n" + timing_table(rows)
     write_text_atomic(table_path, table)
     print("\n" + table)
     return rows
@@ -125,6 +127,26 @@ def _row(group: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def timing_table(rows: list[dict[str, Any]]) -> str:
+    """Per (scenario, controller): runs, fallback steps, unconverged NLP steps, solve mean / p99 / max."""
+    lines = ["| scenario | controller | runs | fallback steps | unconverged steps | "
+             "solve mean / worst p99 / worst max [ms] |", "|" + "---|" * 6]
+    for scen, ctl in _groups(rows):
+        group = [r for r in rows if r["scenario"] == scen and controller_label(r) == ctl]
+        mean = float(np.mean([r["solve_ms"]["mean"] for r in group]))
+        p99, worst = max(r["solve_ms"]["p99"] for r in group), max(r["solve_ms"]["max"] for r in group)
+        lines.append(f"| {scen} | {ctl} | {len(group)} | {sum(r.get('fallback_steps', 0) for r in group)} "
+                     f"| {sum(r.get('unconverged_steps', 0) for r in group)} "
+                     f"| {mean:.1f} / {p99:.1f} / {worst:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _groups(rows: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The (scenario, controller label) pairs of the rows, in the demo's scenario order."""
+    return sorted({(r["scenario"], controller_label(r)) for r in rows},
+                  key=lambda k: (DEMO_SCENARIOS.index(k[0]) if k[0] in DEMO_SCENARIOS else 99, k[1]))
+
+
 def controller_label(summary: dict[str, Any]) -> str:
     """The controller's name in tables: "nlp (sqp-rti)" for the NLP MPC with its solver, else the name."""
     solver = summary.get("nlp_solver")
@@ -137,9 +159,7 @@ def aggregate_table(rows: list[dict[str, Any]]) -> str:
             "faster than initial at 1st obstacle | min clearance min / median [m] | "
             "peak sideslip max / median [deg] | median ESS after reveal | solve mean / worst p99 [ms] |")
     lines = [head, "|" + "---|" * 14]
-    keys = sorted({(r["scenario"], controller_label(r)) for r in rows},
-                  key=lambda k: (DEMO_SCENARIOS.index(k[0]) if k[0] in DEMO_SCENARIOS else 99, k[1]))
-    for scen, ctl in keys:
+    for scen, ctl in _groups(rows):
         a = _row([r for r in rows if r["scenario"] == scen and controller_label(r) == ctl])
         lo, hi = a["interval"]
         n = a["n"]

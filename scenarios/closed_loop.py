@@ -53,7 +53,7 @@ CONTROLLERS = ("mmppi", "mppi", "mppi-zero", "mmppi-reroll", "nlp")
 TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
                 "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
                 "u_steer_rate_radps", "u_jerk_mps3", "solve_ms", "tcpa_s", "n_perceived", "fallback",
-                *(f"w_{m}" for m in MODES), "modes_active", "guard", "ess", "temperature", "plan_cost")
+                "unconverged", *(f"w_{m}" for m in MODES), "modes_active", "guard", "ess", "temperature", "plan_cost")
 
 
 @dataclass
@@ -246,7 +246,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
                      st.ax_mps2, st.ay_mps2, float(np.max(st.friction_usage)), st.sideslip_rad, theta,
                      act.steer_rad, act.ax_mps2, plan.u_applied[Input.DELTA_RATE], plan.u_applied[Input.JERK],
                      solve,
-                     plan.tcpa_s, len(perceived), float(plan.fallback), *(plan.share(m) for m in MODES),
+                     plan.tcpa_s, len(perceived), float(plan.fallback), float(not plan.converged),
+                     *(plan.share(m) for m in MODES),
                      float(bool(plan.modes_active_reason)), float(bool(plan.guard)), plan.ess,
                      plan.temperature, plan.cost])
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
@@ -374,6 +375,8 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
                             for m in MODES},
         "modes_active_steps": int(trace["modes_active"].sum()), "guard_steps": int(trace["guard"].sum()),
         "fallback_steps": int(trace["fallback"].sum()),
+        # NLP MPC: steps whose solve stopped at its iteration or time limit and applied its last iterate
+        "unconverged_steps": int(trace["unconverged"].sum()),
         "ess_after_reveal": {"median": float(np.median(ess)), "min": float(ess.min())} if len(ess) else None,
         "plant": plant, "latency_mode": latency, "wall_time_s": wall_s, "events": events,
         "version": _version(),

@@ -28,7 +28,7 @@ class OptimalityCheck:
     def __init__(self, **task: Any) -> None:
         from mmppi.nlp import NLPController, NLPSettings
 
-        self.nlp = NLPController(NLPSettings(max_wall_time_s=math.inf), **task)
+        self.nlp = NLPController(NLPSettings(max_wall_time_s=math.inf, unconverged="fallback"), **task)
         self.plan_cost: list[float] = []
         self.optimum: list[float] = []
 
@@ -40,7 +40,7 @@ class OptimalityCheck:
             _, plan_cost = nlp.problem.roll(x, np.asarray(u_plan, dtype=float), p)
             nlp.reset(u_init=u_plan)
             res = nlp.step(x, obstacles, shift=False)
-            if not res.fallback:
+            if not res.fallback and res.converged:
                 optimum = res.cost
         self.plan_cost.append(float(plan_cost))
         self.optimum.append(float(optimum))

@@ -10,7 +10,7 @@ import pytest
 import codegen
 from mmppi.controller import MultiModalMPPI
 from mmppi.evaluator import rollout_evaluator
-from mmppi.nlp import NLPController, NLPSettings
+from mmppi.nlp import NLPController, NLPSettings, prefer_iterate
 from mmppi.settings import MPPISettings
 from model import build_step
 from model.vehicle import NU, NX, Input, State
@@ -55,7 +55,8 @@ PROBLEMS = {"free_road": (free_road_state(), np.zeros((0, 5))), "obstacle": obst
 
 def test_settings_are_validated():
     for bad in (dict(solver="snopt"), dict(max_iter=0), dict(max_wall_time_s=0.0), dict(tol=-1.0),
-                dict(print_level=13), dict(warm_start="yes"), dict(max_cpu_time_s=float("nan"))):
+                dict(print_level=13), dict(warm_start="yes"), dict(max_cpu_time_s=float("nan")),
+                dict(unconverged="iterate")):
         name = next(iter(bad))
         with pytest.raises(ValueError, match=f"NLPSettings.{name}"):
             NLPSettings(**bad)
@@ -106,7 +107,7 @@ def test_open_loop_optimality_gap_of_mmppi(ctl, smooth_ev, name):
 
 def test_failed_solve_falls_back_to_the_previous_plan_shifted():
     x0, obs = obstacle_problem()
-    c = NLPController(NLPSettings(max_iter=1), v_ref_mps=20.0)
+    c = NLPController(NLPSettings(max_iter=1, unconverged="fallback"), v_ref_mps=20.0)
     first = c.step(x0, obs)
     assert first.fallback and first.status == "Maximum_Iterations_Exceeded"
     # no previous plan: maximum braking, steering held
@@ -115,6 +116,47 @@ def test_failed_solve_falls_back_to_the_previous_plan_shifted():
     assert second.fallback and second.selected == "fallback"
     np.testing.assert_array_equal(second.u_plan[:-1], first.u_plan[1:])
     assert np.all(np.isfinite(second.x_plan))
+
+
+def test_prefer_iterate_ranks_overlap_first_then_cost():
+    assert prefer_iterate(True, 10.0, True, 20.0) and not prefer_iterate(True, 20.0, True, 10.0)
+    assert not prefer_iterate(True, 10.0, True, 10.0)  # a tie keeps the fallback
+    assert prefer_iterate(True, 1e9, False, 1.0)  # overlap-free beats cheaper but overlapping
+    assert not prefer_iterate(False, 1.0, True, 1e9)
+    assert prefer_iterate(False, 1.0, False, 2.0)  # both overlap: the cheaper
+    assert prefer_iterate(True, 5.0, True, math.nan) and not prefer_iterate(True, math.inf, True, 5.0)
+
+
+def test_min_overlap_margin_finds_an_overlap(ctl):
+    x0, obs = obstacle_problem()
+    p, _ = ctl.task.params(x0, obs)
+    straight, _ = ctl.problem.roll(x0, np.zeros((T, NU)), p)  # on at 20 m/s through the obstacle at 40 m
+    assert ctl.problem.min_overlap_margin(straight, p) < 0
+    p_free, _ = ctl.task.params(x0, np.zeros((0, 5)))
+    assert ctl.problem.min_overlap_margin(straight, p_free) > 1e5  # inactive slots never overlap
+
+
+@pytest.mark.parametrize("unconverged", ["best", "fallback"])
+def test_solve_stopped_at_its_limit_applies_the_better_of_iterate_and_fallback(unconverged):
+    x0, obs = obstacle_problem()
+    c = NLPController(NLPSettings(max_iter=3, unconverged=unconverged), v_ref_mps=20.0)
+    first = c.step(x0, obs)  # cold: the iterate after 3 iterations is worse than braking (measured)
+    assert first.fallback and first.converged
+    x1 = first.x_plan[1].copy()
+    p, _ = c.task.params(x1, obs)
+    _, fallback_cost = c.problem.roll(x1, np.concatenate([first.u_plan[1:], first.u_plan[-1:]]), p)
+    second = c.step(x1, obs)
+    assert second.status.startswith("Maximum_Iterations_Exceeded")
+    if unconverged == "fallback":
+        assert second.fallback and second.converged
+        return
+    # the iterate is applied: not a fallback, flagged unconverged, its plan the rollout of its inputs
+    assert not second.fallback and not second.converged and "last iterate applied" in second.status
+    X, cost = c.problem.roll(x1, second.u_plan, p)
+    np.testing.assert_allclose(second.x_plan, X, atol=1e-12)
+    assert second.cost == pytest.approx(cost, rel=1e-12)
+    assert cost < fallback_cost and c.problem.min_overlap_margin(X, p) >= 0
+    assert c.solved_last  # the next solve goes on from the iterate and its multipliers
 
 
 def test_non_finite_state_falls_back_without_raising(ctl):
@@ -161,3 +203,4 @@ def test_closed_loop_double_lane_change(tmp_path):
     write_run(res, scenario, tmp_path, figures=False)
     assert json.loads((tmp_path / "summary.json").read_text())["controller"] == "nlp"
     assert s["sim_time_s"] > 0.5 and s["horizon"] == T
+    assert s["unconverged_steps"] == int(res.trace["unconverged"].sum()) <= len(res.trace["t_s"])

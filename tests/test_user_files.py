@@ -93,7 +93,8 @@ def test_the_example_files_load():
     assert s.mppi_settings("c", 2600, 0).samples == 2048 and s.nlp.solver == "sqp-rti"
     from mmppi.nlp import NLPSettings
 
-    assert NLPSettings.from_toml(root / "nlp_45ms.toml").max_wall_time_s == 0.045
+    realtime = NLPSettings.from_toml(root / "nlp_realtime.toml")
+    assert realtime.max_wall_time_s == 0.040 and realtime.unconverged == "best"
 
 
 def test_vehicle_presets(tmp_path):
