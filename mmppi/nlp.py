@@ -129,7 +129,8 @@ class NLPSettings(ControllerSettings):
         return DEFAULT_ITERATIONS[self.solver] if self.max_iter is None else self.max_iter
 
 
-def prefer_iterate(iterate_free: bool, iterate_cost: float, fallback_free: bool, fallback_cost: float) -> bool:
+def prefer_iterate(iterate_free: bool, iterate_cost: float, fallback_free: bool,
+                   fallback_cost: float) -> bool:
     """Whether an unconverged solve's last iterate beats the fallback: overlap-free before overlapping, then
     the lower smooth cost (a non-finite cost never wins; both rolled out from the same state)."""
     if not math.isfinite(iterate_cost):
@@ -311,7 +312,8 @@ class NLPController:
             return None
         self._keep_duals(res)
         plan = self._plan(x, obs, U_iter, X_it, J_it, False,
-                          f"{status}; last iterate applied (cost {J_it:.4g} against the fallback's {J_fb:.4g})",
+                          f"{status}; last iterate applied "
+                          f"(cost {J_it:.4g} against the fallback's {J_fb:.4g})",
                           timings, t0, converged=False)
         self.x_last = X_iter  # IPOPT's own iterate (with its defects) continues best with its multipliers
         return plan

@@ -154,8 +154,8 @@ def transcribe(horizon: int, n_obstacles: int, n_path_segments: int,
                           ["X", "cost"])
     X = ca.SX.sym("X", NX, T + 1)
     margins = [m for k in range(T) for m in _collision(X[:, k + 1], k, p, sm.layout)]
-    overlap = ca.Function("nlp_overlap", [X, p], [ca.mmin(ca.vertcat(*margins)) if margins else ca.SX(math.inf)],
-                          ["X", "p"], ["margin"])
+    smallest = ca.mmin(ca.vertcat(*margins)) if margins else ca.SX(math.inf)
+    overlap = ca.Function("nlp_overlap", [X, p], [smallest], ["X", "p"], ["margin"])
     return Transcription(T, n_p, nlp, ix, iu, np.array(ig), ih_arr, lbg, ubg, rollout, overlap, sm.fn,
                          sm.layout)
 

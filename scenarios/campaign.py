@@ -13,9 +13,9 @@ Per scenario and controller the table gives: successes with a 95 % Wilson interv
 road, losses of control, the paper's behaviours (stops before the first obstacle; the brake mode's share
 reaching 5 % after the reveal; the median speed at the first obstacle; passing it faster than the initial
 speed), the minimum clearance (min / median), the peak sideslip (max / median), the median effective sample
-size after the reveal, and solve times (mean of the runs' means, worst p99). A second table gives the real-time
-view per scenario and controller: the steps that fell back, the NLP steps that applied an unconverged
-iterate (`mmppi.nlp`), and the solve time [ms] (mean of the means, worst p99, worst max).
+size after the reveal, and solve times (mean of the runs' means, worst p99). A second table gives the
+real-time view per scenario and controller: the steps that fell back, the NLP steps that applied an
+unconverged iterate (`mmppi.nlp`), and the solve time [ms] (mean of the means, worst p99, worst max).
 """
 
 from __future__ import annotations

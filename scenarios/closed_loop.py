@@ -53,7 +53,8 @@ CONTROLLERS = ("mmppi", "mppi", "mppi-zero", "mmppi-reroll", "nlp")
 TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
                 "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
                 "u_steer_rate_radps", "u_jerk_mps3", "solve_ms", "tcpa_s", "n_perceived", "fallback",
-                "unconverged", *(f"w_{m}" for m in MODES), "modes_active", "guard", "ess", "temperature", "plan_cost")
+                "unconverged", *(f"w_{m}" for m in MODES), "modes_active", "guard", "ess", "temperature",
+                "plan_cost")
 
 
 @dataclass
