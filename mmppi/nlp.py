@@ -8,7 +8,7 @@ flagged `fallback=True` with the solver's status; without a previous plan, maxim
 steering held. A solve that stops at IPOPT's iteration or time limit (`NLPSettings.unconverged = "best"`,
 the default) applies the better of its last iterate and that fallback, both rolled out from the state on
 the model: an overlap-free one before an overlapping one, then the lower smooth cost; an applied iterate
-is flagged `converged=False`, not `fallback`. With `max_wall_time_s` at the control period this is IPOPT
+is flagged `converged=False`, not `fallback`; either way the next solve starts from that iterate. With `max_wall_time_s` at the control period this is IPOPT
 as a real-time controller (`examples/nlp_realtime.toml`). The step returns the same `Plan` as the MPPI
 controllers. See docs/nlp.md.
 """
@@ -175,6 +175,9 @@ class NLPController:
         self.lam_w: np.ndarray | None = None
         self.lam_g: np.ndarray | None = None
         self.solved_last = False
+        # a stopped solve whose iterate lost to the fallback: (states, inputs, lam_x, lam_g) of that iterate,
+        # the next solve's start instead of the applied fallback (IPOPT goes on where it stopped)
+        self._resume: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # --- parameters, guesses, fallback --------------------------------------------------------------
     def _fallback_inputs(self, x: np.ndarray, shift: bool) -> np.ndarray:
@@ -186,8 +189,13 @@ class NLPController:
     def _guess(self, x: np.ndarray, p: np.ndarray, shift: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Initial point w0 and (if kept) multipliers: the previous solution shifted, x_0 = the new state."""
         tr, ns = self.problem, self.settings
-        if ns.warm_start and self.x_last is not None and self.u_last is not None:
-            X, U = self.x_last.copy(), self.u_last.copy()
+        x_last, u_last, lam_x, lam_g_all, solved = self.x_last, self.u_last, self.lam_w, self.lam_g, \
+            self.solved_last
+        if self._resume is not None:
+            x_last, u_last, lam_x, lam_g_all = self._resume
+            solved, self._resume = True, None
+        if ns.warm_start and x_last is not None and u_last is not None:
+            X, U = x_last.copy(), u_last.copy()
             if shift:
                 X, U = _shift_rows(X), _shift_rows(U)
                 if ns.solver != "sqp-rti":  # the RTI takes the last stage's gap into its QP (0.6 ms saved)
@@ -195,8 +203,8 @@ class NLPController:
                     X[-1] = X_end[1]
             X[0] = x
             duals: dict[str, np.ndarray] = {}
-            if ns.warm_start_duals and self.lam_g is not None and self.solved_last:
-                lam_g, lam_h, lam_u = self.lam_g[tr.ig], self.lam_g[tr.ih], self.lam_w[tr.iu]
+            if ns.warm_start_duals and lam_g_all is not None and lam_x is not None and solved:
+                lam_g, lam_h, lam_u = lam_g_all[tr.ig], lam_g_all[tr.ih], lam_x[tr.iu]
                 if shift:
                     lam_g, lam_u = _shift_rows(lam_g), _shift_rows(lam_u)
                     lam_h = _shift_rows(lam_h) if lam_h.size else lam_h
@@ -234,6 +242,7 @@ class NLPController:
             X, cost = self.problem.roll(x, U, p)
         self.lam_w = self.lam_g = None
         self.solved_last = False
+        self._resume = None
         plan = self._plan(x, obs, U, X, cost, True, status, timings, t0)
         if not np.all(np.isfinite(X)):
             self.x_last = None  # no usable primal guess: the next solve starts from a rollout
@@ -279,6 +288,12 @@ class NLPController:
             plan = self._best_of_iterate_and_fallback(x, obs, p, w, res, status, shift, timings, t0)
             if plan is not None:
                 return plan
+            plan = self._fallback(x, obs, p, status + "; its last iterate was the worse plan", shift, timings,
+                                  t0)
+            X_iter, U_iter = self.problem.unpack(w)
+            self._resume = (X_iter, np.clip(U_iter, self.u_lo, self.u_hi), np.asarray(res["lam_x"]).ravel(),
+                            np.asarray(res["lam_g"]).ravel())
+            return plan
         if not ok:
             return self._fallback(x, obs, p, status, shift, timings, t0)
         X, U = self.problem.unpack(w)
@@ -309,7 +324,7 @@ class NLPController:
             return None
         free_it, free_fb = tr.min_overlap_margin(X_it, p) >= 0, tr.min_overlap_margin(X_fb, p) >= 0
         if not prefer_iterate(free_it, J_it, free_fb, J_fb):
-            return None
+            return None  # the caller falls back; the next solve still resumes from this iterate (step)
         self._keep_duals(res)
         plan = self._plan(x, obs, U_iter, X_it, J_it, False,
                           f"{status}; last iterate applied "

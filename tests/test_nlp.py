@@ -144,8 +144,17 @@ def test_solve_stopped_at_its_limit_applies_the_better_of_iterate_and_fallback(u
     assert first.fallback and first.converged
     x1 = first.x_plan[1].copy()
     p, _ = c.task.params(x1, obs)
-    _, fallback_cost = c.problem.roll(x1, np.concatenate([first.u_plan[1:], first.u_plan[-1:]]), p)
-    second = c.step(x1, obs)
+    if unconverged == "best":
+        # the next solve goes on from that iterate and its multipliers, not from the braking plan
+        assert "its last iterate was the worse plan" in first.status
+        resumed_u = c._resume[1]
+        w0, duals = c._guess(x1, p, shift=True)
+        np.testing.assert_array_equal(c.problem.unpack(w0)[1][:-1], resumed_u[1:])
+        assert set(duals) == {"lam_g0", "lam_x0"} and c._resume is None
+    c.reset(u_init=np.concatenate([first.u_plan[1:], first.u_plan[-1:]]))  # start from braking, shifted
+    assert c._resume is None
+    _, fallback_cost = c.problem.roll(x1, c.u_last, p)
+    second = c.step(x1, obs, shift=False)
     assert second.status.startswith("Maximum_Iterations_Exceeded")
     if unconverged == "fallback":
         assert second.fallback and second.converged
