@@ -8,9 +8,9 @@ flagged `fallback=True` with the solver's status; without a previous plan, maxim
 steering held. A solve that stops at IPOPT's iteration or time limit (`NLPSettings.unconverged = "best"`,
 the default) applies the better of its last iterate and that fallback, both rolled out from the state on
 the model: an overlap-free one before an overlapping one, then the lower smooth cost; an applied iterate
-is flagged `converged=False`, not `fallback`; either way the next solve starts from that iterate. With `max_wall_time_s` at the control period this is IPOPT
-as a real-time controller (`examples/nlp_realtime.toml`). The step returns the same `Plan` as the MPPI
-controllers. See docs/nlp.md.
+is flagged `converged=False`, not `fallback`; either way the next solve starts from that iterate. With
+`max_wall_time_s` at the control period this is IPOPT as a real-time controller
+(`examples/nlp_realtime.toml`). The step returns the same `Plan` as the MPPI controllers. See docs/nlp.md.
 """
 
 from __future__ import annotations
