@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # Everything that needs a GPU, in one device call: kernel correctness against the C float64 reference, the
+# NVRTC option sets on the current kernel (tools/gpu_variants.py: IEEE, ftz + approximate div/sqrt, fast math), the
 # CUDA tests, timings of our backends, and a closed-loop campaign on the cuda backend. Run on the device
 # machine from the repo root with build/casadi_slim (bash tools/casadi_slim.sh) and
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
@@ -17,6 +18,8 @@ python3 -c "import cupy, numpy, scipy; print('cupy', cupy.__version__, 'numpy', 
 echo "== gpu_check"; python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 200 --large 65536 \
   > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"; echo "rc=$?"
 grep -E 'worst_cost_rel|traj_err|median_ms|"ok"' "$OUT/gpu_check.json" | head -20; tail -3 "$OUT/gpu_check.err"
+echo "== nvrtc options"; python3 tools/gpu_variants.py build/gpu_bundle > "$OUT/gpu_variants.jsonl" 2> "$OUT/gpu_variants.err"; \
+  echo "rc=$?"; cat "$OUT/gpu_variants.jsonl"; tail -3 "$OUT/gpu_variants.err"
 echo "== cuda tests"; python3 -m pytest -q -p no:cacheprovider tests/test_codegen_cuda.py tests/test_mmppi_cuda.py tests/test_peers_torch.py \
   2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
 echo "== bench"; python3 -m scenarios.cli bench --backend cuda --backend c --controller sampling --peers --repeats 50 --json \
