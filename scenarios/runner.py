@@ -158,7 +158,11 @@ def _one_line(s: dict[str, Any]) -> str:
             f"{'n/a' if clear is None else f'{clear:.2f} m'}, "
             f"max |beta| {s['max_abs_sideslip_deg']:.1f} deg, "
             f"final speed {s['final_speed_mps'] * 3.6:.0f} km/h, solve mean {s['solve_ms']['mean']:.2f} ms "
-            f"p99 {s['solve_ms']['p99']:.2f} ms, wall {s['wall_time_s']:.1f} s"
+            f"p99 {s['solve_ms']['p99']:.2f} ms max {s['solve_ms']['max']:.2f} ms, "
+            f"wall {s['wall_time_s']:.1f} s"
+            + (f"\n     fallback steps {s.get('fallback_steps', 0)}, "
+               f"unconverged steps {s.get('unconverged_steps', 0)}"
+               if s.get("fallback_steps") or s.get("unconverged_steps") else "")
             + (f"\n     largest mode shares after the reveal: {shares}" if shares else "")
             + (f"\n     invalid: {s['invalid_reason']}" if s.get("invalid_reason") else "")
             + (_optimality_line(s["optimality"]) if s.get("optimality") else ""))

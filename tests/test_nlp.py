@@ -213,3 +213,13 @@ def test_closed_loop_double_lane_change(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["controller"] == "nlp"
     assert s["sim_time_s"] > 0.5 and s["horizon"] == T
     assert s["unconverged_steps"] == int(res.trace["unconverged"].sum()) <= len(res.trace["t_s"])
+
+
+def test_result_line_names_fallback_and_unconverged_steps():
+    from scenarios.runner import _one_line
+
+    s = {"success": True, "valid": True, "end": "goal", "min_clearance_m": 1.0, "max_abs_sideslip_deg": 2.0,
+         "final_speed_mps": 20.0, "solve_ms": {"mean": 12.0, "p99": 45.0, "max": 47.0}, "wall_time_s": 3.0,
+         "fallback_steps": 0, "unconverged_steps": 0}
+    assert "max 47.00 ms" in _one_line(s) and "unconverged" not in _one_line(s)
+    assert "fallback steps 1, unconverged steps 4" in _one_line({**s, "fallback_steps": 1, "unconverged_steps": 4})
