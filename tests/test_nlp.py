@@ -222,4 +222,5 @@ def test_result_line_names_fallback_and_unconverged_steps():
          "final_speed_mps": 20.0, "solve_ms": {"mean": 12.0, "p99": 45.0, "max": 47.0}, "wall_time_s": 3.0,
          "fallback_steps": 0, "unconverged_steps": 0}
     assert "max 47.00 ms" in _one_line(s) and "unconverged" not in _one_line(s)
-    assert "fallback steps 1, unconverged steps 4" in _one_line({**s, "fallback_steps": 1, "unconverged_steps": 4})
+    line = _one_line({**s, "fallback_steps": 1, "unconverged_steps": 4})
+    assert "fallback steps 1, unconverged steps 4" in line
