@@ -235,11 +235,16 @@ class NLPController:
                     tcpa_s=math.inf if enc is None else enc.tcpa_s)
 
     def _fallback(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray | None, status: str, shift: bool,
-                  timings: dict[str, float], t0: float) -> Plan:
-        U = np.clip(self._fallback_inputs(x, shift), self.u_lo, self.u_hi)
-        X, cost = np.full((self.settings.horizon + 1, NX), np.nan), float("nan")
-        if p is not None and np.all(np.isfinite(x)):
-            X, cost = self.problem.roll(x, U, p)
+                  timings: dict[str, float], t0: float,
+                  rolled: tuple[np.ndarray, np.ndarray, float] | None = None) -> Plan:
+        """The fallback plan; `rolled`: its inputs, states and cost when already rolled out from x."""
+        if rolled is not None:
+            U, X, cost = rolled
+        else:
+            U = np.clip(self._fallback_inputs(x, shift), self.u_lo, self.u_hi)
+            X, cost = np.full((self.settings.horizon + 1, NX), np.nan), float("nan")
+            if p is not None and np.all(np.isfinite(x)):
+                X, cost = self.problem.roll(x, U, p)
         self.lam_w = self.lam_g = None
         self.solved_last = False
         self._resume = None
@@ -285,15 +290,7 @@ class NLPController:
         timings["iterations"] = float(stats.get("iter_count", float("nan")))
         if not ok and ns.solver == "ipopt" and ns.unconverged == "best" and status in LIMIT_STATUS \
                 and np.all(np.isfinite(w)):
-            plan = self._best_of_iterate_and_fallback(x, obs, p, w, res, status, shift, timings, t0)
-            if plan is not None:
-                return plan
-            plan = self._fallback(x, obs, p, status + "; its last iterate was the worse plan", shift, timings,
-                                  t0)
-            X_iter, U_iter = self.problem.unpack(w)
-            self._resume = (X_iter, np.clip(U_iter, self.u_lo, self.u_hi), np.asarray(res["lam_x"]).ravel(),
-                            np.asarray(res["lam_g"]).ravel())
-            return plan
+            return self._stopped_solve(x, obs, p, w, res, status, shift, timings, t0)
         if not ok:
             return self._fallback(x, obs, p, status, shift, timings, t0)
         X, U = self.problem.unpack(w)
@@ -307,24 +304,28 @@ class NLPController:
         self.lam_w, self.lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
         self.solved_last = True
 
-    def _best_of_iterate_and_fallback(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray, w: np.ndarray,
-                                      res: dict[str, Any], status: str, shift: bool,
-                                      timings: dict[str, float], t0: float) -> Plan | None:
-        """The plan of a solve stopped at its limits when its last iterate beats the fallback (module
-        docstring), else None. Both input sequences are rolled out from x on the model: the applied plan is
-        never worse on the model than the fallback would have been. The next solve starts from the
-        iterate and its multipliers (IPOPT goes on where it stopped)."""
+    def _stopped_solve(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray, w: np.ndarray,
+                       res: dict[str, Any], status: str, shift: bool, timings: dict[str, float],
+                       t0: float) -> Plan:
+        """The plan of a solve stopped at its limits: the better of its last iterate and the fallback
+        (module docstring), both rolled out from x on the model, so the applied plan is never the worse of
+        the two on the model. Either way the next solve starts from the iterate and its multipliers
+        (IPOPT goes on where it stopped)."""
         tr = self.problem
         X_iter, U_iter = tr.unpack(w)
         U_iter = np.clip(U_iter, self.u_lo, self.u_hi)
         U_fb = np.clip(self._fallback_inputs(x, shift), self.u_lo, self.u_hi)
         X_it, J_it = tr.roll(x, U_iter, p)
         X_fb, J_fb = tr.roll(x, U_fb, p)
-        if not (math.isfinite(J_it) and np.all(np.isfinite(X_it))):
-            return None
+        if not np.all(np.isfinite(X_it)):
+            J_it = math.nan
         free_it, free_fb = tr.min_overlap_margin(X_it, p) >= 0, tr.min_overlap_margin(X_fb, p) >= 0
         if not prefer_iterate(free_it, J_it, free_fb, J_fb):
-            return None  # the caller falls back; the next solve still resumes from this iterate (step)
+            plan = self._fallback(x, obs, p, f"{status}; its last iterate was the worse plan", shift, timings,
+                                  t0, rolled=(U_fb, X_fb, J_fb))
+            lam_x, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
+            self._resume = (X_iter, U_iter, lam_x, lam_g)
+            return plan
         self._keep_duals(res)
         plan = self._plan(x, obs, U_iter, X_it, J_it, False,
                           f"{status}; last iterate applied "
