@@ -8,7 +8,8 @@ standard deviations. Timing: medians and p99 of `repeats` calls after warm-up (`
   `cuda-float32` (with CuPy and a GPU; CUDA events, and host wall time);
 * controller steps: `mmppi-<backend>-step`, `mppi-<backend>-step` — one whole `step()` (sampling,
   rollouts of all modes, weights, re-rolls, combination) from a state where all four modes are active,
-  host wall time after the device is synchronised;
+  host wall time after the device is synchronised; on cuda both the eager launches and the captured-graph
+  step (`-graph`, `mmppi.device_step`);
 * NLP solves (`nlp_bench`): IPOPT with generated and with CasADi derivatives, and one SQP-RTI step, cold
   and warm, with iterations and time per iteration.
 """
@@ -99,15 +100,18 @@ def rollout_bench(samples: int = 2600, horizon: int = 50, names: list[str] | Non
 
 
 def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon: int = 50,
-                     repeats: int = 30, warmup: int = 5, fast_math: bool = False) -> dict[str, Any]:
-    """Median / p99 wall time of one full `step()` of `kind` ('mmppi' or 'mppi'), and of its parts."""
+                     repeats: int = 30, warmup: int = 5, fast_math: bool = False,
+                     graph: bool = False) -> dict[str, Any]:
+    """Median / p99 wall time of one full `step()` of `kind` ('mmppi' or 'mppi'), and of its parts.
+    `graph`: cuda only, the captured-graph step (`MPPISettings.cuda_graph`)."""
     from mmppi.controller import MPPI, MultiModalMPPI
     from mmppi.settings import MPPISettings
     from model.vehicle import NX, State
 
     cls = {"mmppi": MultiModalMPPI, "mppi": MPPI}[kind]
     settings = MPPISettings(samples=samples, horizon=horizon, backend=backend,
-                            cuda_fast_math=fast_math and backend == "cuda")
+                            cuda_fast_math=fast_math and backend == "cuda",
+                            cuda_graph=graph and backend == "cuda")
     ctl = cls(settings, v_ref_mps=BENCH_SPEED_MPS)
     x = np.zeros(NX)
     x[State.VX] = BENCH_SPEED_MPS
@@ -123,7 +127,7 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
             for key, value in plan.timings_ms.items():
                 parts.setdefault(key, []).append(value)
     active = sum(m.active for m in plan.modes)
-    suffix = "-fastmath" if settings.cuda_fast_math else ""
+    suffix = ("-fastmath" if settings.cuda_fast_math else "") + ("-graph" if settings.cuda_graph else "")
     name = f"{kind}-{backend}-{ctl.settings.dtype}{suffix}-step"
     return {"name": name, "samples": samples, "horizon": horizon,
             "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
@@ -210,8 +214,9 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                     continue
                 if verbose:
                     log.info(f"{ctl} control step on {backend} ...")
-                results.append(controller_bench(ctl, backend, samples, horizon, repeats,
-                                                fast_math=fast_math))
+                for graph in (False, True) if backend == "cuda" else (False,):
+                    results.append(controller_bench(ctl, backend, samples, horizon, repeats,
+                                                    fast_math=fast_math, graph=graph))
     if kind in ("all", "nlp"):
         if verbose:
             log.info("NLP solves (ipopt with generated / CasADi derivatives, sqp-rti), cold and warm ...")

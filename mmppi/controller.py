@@ -56,7 +56,7 @@ from mmppi.plan import ModeResult, ModeStats, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import MPPISettings
 from mmppi.task import ControllerTask
-from mmppi.weights import mode_shares, overall_ess, temperature
+from mmppi.weights import TemperatureRule, overall_ess
 from mmppi.workspace import RolloutWorkspace, to_host
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
@@ -158,19 +158,17 @@ class _SamplingController:
                     fallback=True, status=why, timings_ms={"total": 1e3 * (time.perf_counter() - t0)})
 
     # --- the sampling core (`mmppi.workspace`) ------------------------------------------------------
-    def _temperature(self, costs: Any) -> float:
-        s = self.settings
-        return temperature(costs, s.temperature_rule, s.temperature, s.elite_fraction, s.spread_scale)
-
     def _alloc(self, sampler: Any) -> None:
         """The workspace: each mode's cost variant in its sample rows, nominal and safety re-roll rows."""
         s = self.settings
         self.sampler = sampler
+        self.temperature_rule = TemperatureRule(s.temperature_rule, s.temperature, s.elite_fraction,
+                                                s.spread_scale)
         self.ws = RolloutWorkspace(
             self.ev, sampler, self.layout, {m: self.mode_weights[m].values() for m in MODES},
             {"nominal": self.task.weights.values(), "safety": self.p_safety_weights.values()},
             s.samples, s.horizon, -self.task.rate_limits, self.task.rate_limits, s.plot_rollouts,
-            reroll_slots=len(MODES) + 1)
+            reroll_slots=len(MODES) + 1, graph=s.cuda_graph and self.ev.backend == "cuda")
 
     def step(self, x: np.ndarray, obstacles: Any = (), path: ReferencePath | None = None,
              v_ref_mps: float | None = None, shift: bool = True) -> Plan:
@@ -235,19 +233,15 @@ class MPPI(_SamplingController):
         encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
         counts = [s.samples]
         self.ws.load(x, p, {"prior": self.prior()})
-        (stats,), lam = self.ws.sample_and_weigh(["prior"], counts, self.zero_noise, self._temperature,
-                                                 timings)
-        if stats is None:
+        ev = self.ws.evaluate(["prior"], counts, self.zero_noise, self.temperature_rule, timings)
+        if not ev.ok:
             return self._fallback(x, "every rollout cost is non-finite", t0)
-        t = time.perf_counter()
-        mean = to_host(stats.mean).astype(float)
-        plot_u, blocks = self.ws.plot_samples(["prior"], counts)
-        cost, traj, plot = self.ws.reroll(mean[None], ["nominal"], plot_u)
-        timings["reroll"] = 1e3 * (time.perf_counter() - t)
-        mode = ModeResult("prior", True, counts[0], mean, traj[0], stats.rho, 1.0, stats.ess,
-                          nominal_cost=float(cost[0]))
-        return self._finish(mean, traj[0], float(cost[0]), (mode,), "prior", plot, blocks, timings, t0,
-                            encounter, lam, stats.ess)
+        st = ev.stats[0]
+        mean, traj, cost = ev.seqs[1], ev.traj[1], float(ev.nominal[1])  # the one mean, re-rolled
+        mode = ModeResult("prior", True, counts[0], mean, traj, st.rho, 1.0, st.ess,
+                          safety_cost=float(ev.safety[1]), nominal_cost=cost)
+        return self._finish(mean, traj, cost, (mode,), "prior", ev.plot, ev.plot_blocks, timings, t0,
+                            encounter, ev.lam, st.ess)
 
 
 class MPPIZero(MPPI):
@@ -300,16 +294,28 @@ class MultiModalMPPI(_SamplingController):
         counts_all = s.mode_counts(tuple(m in means for m in MODES))
         counts = [counts_all[MODES.index(m)] for m in names]
         self.ws.load(x, p, means)
-        stats, lam = self.ws.sample_and_weigh(names, counts, self.zero_noise, self._temperature, timings)
-        ok = [st for st in stats if st is not None]
-        if not ok:
-            return self._fallback(x, "every rollout cost is non-finite", t0)
-        t = time.perf_counter()
-        plot_u, blocks = self.ws.plot_samples(names, counts)
+        if s.combination == "paper":
+            ev = self.ws.evaluate(names, counts, self.zero_noise, self.temperature_rule, timings)
+            ok = [ev.stats[i] for i in ev.ok]
+            if not ok:
+                return self._fallback(x, "every rollout cost is non-finite", t0)
+            t = time.perf_counter()
+            u_plan, x_plan, plan_cost, guard = self._guard(ev, ok)
+            lam, shares, means_h, trajs = ev.lam, ev.shares, ev.seqs[1:], ev.traj[1:]
+            plot, blocks = ev.plot, ev.plot_blocks
+            costs = {"nominal": ev.nominal[1:], "safety": ev.safety[1:]}
+        else:
+            stats, lam = self.ws.sample_and_weigh(names, counts, self.zero_noise, self.temperature_rule,
+                                                  timings)
+            ok = [st for st in stats if st is not None]
+            if not ok:
+                return self._fallback(x, "every rollout cost is non-finite", t0)
+            t = time.perf_counter()
+            plot_u, blocks = self.ws.plot_samples(names, counts)
+            means_h = to_host(self.ws.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all
+            u_plan, x_plan, plan_cost, shares, costs, trajs, plot, guard = self._combine_nominal_reroll(
+                ok, means_h, lam, plot_u)
         plot_modes = np.array([MODES.index(names[b]) for b in blocks], dtype=int)
-        means_h = to_host(self.ws.xp.stack([st.mean for st in ok])).astype(float)  # one copy for all modes
-        combine = self._combine_paper if s.combination == "paper" else self._combine_nominal_reroll
-        u_plan, x_plan, plan_cost, shares, costs, trajs, plot, guard = combine(ok, means_h, lam, plot_u)
         timings["combine"] = 1e3 * (time.perf_counter() - t)
         by_name = {st.name: i for i, st in enumerate(ok)}
         results = []
@@ -336,21 +342,15 @@ class MultiModalMPPI(_SamplingController):
         cost, traj, plot = self.ws.reroll(np.concatenate([seqs, seqs]), roles, plot_u)
         return cost[:n], cost[n:], traj[:n], plot
 
-    def _combine_paper(self, ok: list[ModeStats], means_h: np.ndarray, lam: float, plot_u: Any):
-        """One softmax over all samples (shares a_m), the blend sum_m a_m ubar_m, and the safety guard."""
-        s = self.settings
-        shares = mode_shares([st.rho for st in ok], [st.log_eta for st in ok], lam)
-        blend = np.tensordot(shares, means_h, axes=1)
-        seqs = np.concatenate([blend[None], means_h])
-        n = len(seqs)
-        nominal, safety, traj, plot = self._reroll_scored(seqs, plot_u)
-        # candidates: the blend first, then the mode means by share; the first one that is safe enough wins
-        order = [0, *(1 + np.argsort(-shares, kind="stable"))]
-        finite = np.where(np.isfinite(safety), safety, np.inf)
-        pick = next((i for i in order if finite[i] <= finite.min() + s.guard_tolerance), 0)
+    def _guard(self, ev: Any, ok: list[ModeStats]) -> tuple[np.ndarray, np.ndarray, float, str]:
+        """The combination sum_m a_m ubar_m unless it is less safe than the safest mode mean by more than
+        `guard_tolerance`; then the mode mean with the largest share among the safe enough ones.
+        Returns (plan (T, nu), its trajectory, its nominal cost, the replacing mode's name or "")."""
+        order = [0, *(1 + np.argsort(-ev.shares, kind="stable"))]
+        finite = np.where(np.isfinite(ev.safety), ev.safety, np.inf)
+        pick = next((i for i in order if finite[i] <= finite.min() + self.settings.guard_tolerance), 0)
         guard = "" if pick == 0 else ok[pick - 1].name
-        costs = {"nominal": nominal[1:], "safety": safety[1:]}
-        return seqs[pick], traj[pick], float(nominal[pick]), shares, costs, traj[1:n], plot, guard
+        return ev.seqs[pick], ev.traj[pick], float(ev.nominal[pick]), guard
 
     def _combine_nominal_reroll(self, ok: list[ModeStats], means_h: np.ndarray, lam: float,
                                 plot_u: Any):

@@ -27,6 +27,31 @@ class ModeStats:
 
 
 @dataclass(frozen=True)
+class StepEval:
+    """Everything one sampling step computes before the host decides (`RolloutWorkspace.evaluate`), on
+    the host.
+
+    `stats`: per active block its `ModeStats` (mean on the host), None when no cost of the block is finite;
+    `ok`: the indices of the blocks with stats; `lam`: the temperature; `shares` (n_ok,): each such block's
+    share a_m of the total weight (one softmax over all samples). `seqs` (1 + n_ok, T, nu): the combination
+    sum_m a_m ubar_m first, then the blocks' means; `nominal`, `safety` (1 + n_ok,): their noise-free costs
+    under the nominal and under the safety weights; `traj` (1 + n_ok, T+1, nx): their trajectories;
+    `plot` (n_plot, T+1, nx): trajectories of the plot samples, `plot_blocks` their block indices.
+    """
+
+    stats: list[ModeStats | None]
+    ok: list[int]
+    lam: float
+    shares: np.ndarray
+    seqs: np.ndarray
+    nominal: np.ndarray
+    safety: np.ndarray
+    traj: np.ndarray
+    plot: np.ndarray
+    plot_blocks: np.ndarray
+
+
+@dataclass(frozen=True)
 class ModeResult:
     """One mode of one control step, for logs and figures (host arrays).
 

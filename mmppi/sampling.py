@@ -109,8 +109,12 @@ class _Sampler:
         return out
 
     def sample(self, counts: list[int], out: Any | None = None) -> Any:
-        """Fill (T, nu, sum(counts)) with perturbations; block g (counts[g] columns) is one mode."""
+        """Fill (T, nu, sum(counts)) with perturbations; block g (counts[g] columns) is one mode. On cuda:
+        the host draws the random words (`draw`), one upload, the kernels (`launch`)."""
         out = self._out(counts, out)
+        if self.backend == "cuda":
+            self.launch(counts, out, self.xp.asarray(self.draw(counts)))
+            return out
         col = 0
         extra = self._prepare(len(counts))
         for g, n in enumerate(counts):
@@ -122,6 +126,19 @@ class _Sampler:
     def _prepare(self, groups: int) -> Any:
         """Per-call data shared by the groups' fills (None: nothing)."""
         return None
+
+    # --- the device path of a captured step (mmppi.device_step): random words staged, kernels fixed ----
+    #: uint32 random words per block that one call draws on the host (`draw`)
+    words_per_block = 1
+
+    def draw(self, counts: list[int]) -> np.ndarray:
+        """This call's random words (len(counts), words_per_block) uint32, drawn as `sample` would."""
+        raise NotImplementedError
+
+    def launch(self, counts: list[int], out: Any, words: Any) -> None:
+        """cuda: fill out (T, nu, K) from the device copy of `draw`'s words; only kernel launches on the
+        current stream, no allocation and no host transfer, so a CUDA graph can capture it."""
+        raise NotImplementedError
 
 
 class SobolSampler(_Sampler):
@@ -157,6 +174,25 @@ class SobolSampler(_Sampler):
         shifts = self.rng.integers(0, 2**32, size=(groups, self.dim), dtype=np.uint32)
         return self.xp.asarray(shifts) if self.backend == "cuda" else shifts
 
+    @property
+    def words_per_block(self) -> int:  # type: ignore[override]
+        return self.dim  # one digital shift per dimension
+
+    def draw(self, counts: list[int]) -> np.ndarray:
+        return self.rng.integers(0, 2**32, size=(len(counts), self.dim), dtype=np.uint32)
+
+    def launch(self, counts: list[int], out: Any, words: Any) -> None:
+        if max(counts, default=0) > self.n_base:
+            raise ValueError(f"{max(counts)} samples in one mode but the Sobol table holds {self.n_base} "
+                             "(raise max_block)")
+        kernel, block, col = _cuda_kernels(self.dtype)["sobol_normal"], 128, 0
+        for g, n in enumerate(counts):
+            if n:
+                kernel(((n + block - 1) // block, self.dim), (block,),
+                       (self.base, np.int32(self.n_base), np.int32(self.dim), np.int32(self.nu), np.int32(n),
+                        words[g], self.sigma, out, np.int32(out.shape[2]), np.int32(col)))
+            col += n
+
     def _fill(self, group: int, n: int, out: Any, col0: int, shift: Any) -> None:
         if n > self.n_base:
             raise ValueError(f"{n} samples in one mode but the Sobol table holds {self.n_base} "
@@ -167,14 +203,6 @@ class SobolSampler(_Sampler):
             lib.sobol_normal(_ptr(self.base, ctypes.c_uint32), self.n_base, self.dim, self.nu, n,
                              _ptr(shift, ctypes.c_uint32), _ptr(self.sigma, _CTYPE[self.dtype]),
                              _ptr(out, _CTYPE[self.dtype]), K, col0)
-        elif self.backend == "cuda":
-            import cupy as cp
-
-            kernel = _cuda_kernels(self.dtype)["sobol_normal"]
-            block = 128
-            kernel(((n + block - 1) // block, self.dim), (block,),
-                   (self.base, np.int32(self.n_base), np.int32(self.dim), np.int32(self.nu), np.int32(n),
-                    cp.ascontiguousarray(shift), self.sigma, out, np.int32(K), np.int32(col0)))
         else:  # numpy reference (tests): same mapping through scipy's exact inverse CDF
             from scipy.special import ndtri
 
@@ -192,20 +220,30 @@ class GaussianSampler(_Sampler):
         self._calls = 0
         self._seed = int(seed) & 0xFFFFFFFF
 
-    def _fill(self, group: int, n: int, out: Any, col0: int, extra: Any = None) -> None:
+    def _key(self) -> np.uint32:
+        """The next block's hash seed (one per filled block, counted over calls)."""
         self._calls += 1
-        key = np.uint32((self._seed * 0x9E3779B1 + self._calls * 0x85EBCA77) & 0xFFFFFFFF)
+        return np.uint32((self._seed * 0x9E3779B1 + self._calls * 0x85EBCA77) & 0xFFFFFFFF)
+
+    def draw(self, counts: list[int]) -> np.ndarray:
+        return np.array([[self._key() if n else 0] for n in counts], dtype=np.uint32)
+
+    def launch(self, counts: list[int], out: Any, words: Any) -> None:
+        kernel, block, col = _cuda_kernels(self.dtype)["hash_normal"], 128, 0
+        for g, n in enumerate(counts):
+            if n:
+                kernel(((n + block - 1) // block, self.dim), (block,),
+                       (words[g], np.int32(self.dim), np.int32(self.nu), np.int32(n), self.sigma, out,
+                        np.int32(out.shape[2]), np.int32(col)))
+            col += n
+
+    def _fill(self, group: int, n: int, out: Any, col0: int, extra: Any = None) -> None:
         K = out.shape[2]
         if self.backend == "c":
+            key = self._key()
             _c_library(self.dtype).hash_normal(int(key), self.dim, self.nu, n,
                                                _ptr(self.sigma, _CTYPE[self.dtype]),
                                                _ptr(out, _CTYPE[self.dtype]), K, col0)
-        elif self.backend == "cuda":
-            kernel = _cuda_kernels(self.dtype)["hash_normal"]
-            block = 128
-            kernel(((n + block - 1) // block, self.dim), (block,),
-                   (key, np.int32(self.dim), np.int32(self.nu), np.int32(n), self.sigma, out,
-                    np.int32(K), np.int32(col0)))
         else:
             scale = np.tile(self.sigma.astype(float), self.horizon)[:, None]
             z = self.rng.standard_normal((self.dim, n)) * scale

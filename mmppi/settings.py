@@ -162,6 +162,9 @@ class MPPISettings(ControllerSettings):
     plot_rollouts: int = 16  # sampled rollouts per mode kept in the Plan for figures
     threads: int = 0  # OpenMP threads of the c backend (0: all cores)
     cuda_fast_math: bool = False  # cuda backend: NVRTC fast math (3x faster rollouts, ~6e-5 cost error)
+    # cuda backend: each step is one upload, one replay of a captured CUDA graph of the whole step and one
+    # download (mmppi.device_step); off: the eager launches with their host round trips. Ignored elsewhere
+    cuda_graph: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -187,6 +190,7 @@ class MPPISettings(ControllerSettings):
         self._check_choice("combination", COMBINATIONS)
         self._check_choice("temperature_rule", TEMPERATURE_RULES)
         self._check_bool("cuda_fast_math")
+        self._check_bool("cuda_graph")
         check_work(self.samples, self.horizon)
         if self.samples > MAX_SAMPLES:
             raise self._bad("samples", f"<= {MAX_SAMPLES}")

@@ -25,6 +25,7 @@ Works on numpy and CuPy arrays alike.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +98,24 @@ def temperature(costs: Any, rule: str, value: float, elite_fraction: float = 0.0
     part = xp.partition(finite, n - 1)
     spread = float(part[n - 1] - part[:n].min())
     return max(value, scale * spread)
+
+
+@dataclass(frozen=True)
+class TemperatureRule:
+    """A `temperature` rule with its values, callable on a step's costs (K,) -> lambda; the GPU step
+    evaluates the same rule on the device (`mmppi/kernels/step.cu`, `temperature_spread`)."""
+
+    rule: str
+    value: float
+    elite_fraction: float = 0.01
+    scale: float = 1.0
+
+    def __call__(self, costs: Any) -> float:
+        return temperature(costs, self.rule, self.value, self.elite_fraction, self.scale)
+
+    def n_elite(self, samples: int) -> int:
+        """n of S_(n) before it is capped at the number of finite costs."""
+        return max(int(math.ceil(self.elite_fraction * samples)), 2)
 
 
 def _xp(a: Any) -> Any:

@@ -93,11 +93,13 @@ def test_guard_rejects_a_blend_of_two_opposite_swerves_that_collides():
     right = left * [-1, 1]  # its mirror image
     ok = [ModeStats("evasive", slice(0, 1), 100.0, 0.0, 1.0, left),
           ModeStats("brake", slice(1, 2), 100.0, 0.0, 1.0, right)]
-    u, x_plan, _, shares, costs, _, _, guard = ctl._combine_paper(ok, np.stack([left, right]), 10.0, None)
-    assert shares == pytest.approx([0.5, 0.5])
+    ev = ctl.ws.combine(ok, 10.0)
+    u, x_plan, _, guard = ctl._guard(ev, ok)
+    assert ev.shares == pytest.approx([0.5, 0.5])
     assert guard in ("evasive", "brake")  # the average would drive into the obstacle: one side is taken
     assert np.abs(x_plan[:, State.Y]).max() > 2.0
-    assert costs["safety"].max() < 1.0  # each swerve alone is safe
+    assert ev.safety[1:].max() < 1.0  # each swerve alone is safe
+    assert ev.safety[0] > ev.safety[1:].max() + SETTINGS.guard_tolerance  # and the average is not
 
 
 def test_guard_keeps_a_safe_blend():
@@ -109,7 +111,8 @@ def test_guard_keeps_a_safe_blend():
     slower[:4, 1] = -5.0  # gentle braking: both plans and their blend are safe on a free road
     ok = [ModeStats("prior", slice(0, 1), 10.0, 0.0, 1.0, straight),
           ModeStats("brake", slice(1, 2), 10.0, 0.0, 1.0, slower)]
-    u, _, _, shares, _, _, _, guard = ctl._combine_paper(ok, np.stack([straight, slower]), 10.0, None)
+    ev = ctl.ws.combine(ok, 10.0)
+    u, _, _, guard = ctl._guard(ev, ok)
     assert guard == "" and u == pytest.approx(0.5 * (straight + slower))
 
 

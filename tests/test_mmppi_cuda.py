@@ -120,3 +120,63 @@ def test_workspace_on_the_gpu_equals_the_c_one(cp):
     assert np.allclose(out["c"][2], out["cuda"][2], atol=1e-3)
     plan = ctls["cuda"].step(x, obstacles)
     assert not plan.fallback and plan.timings_ms["rollout"] > 0
+
+
+def _graph_pair(cls, **settings):
+    return [cls(MPPISettings(backend="cuda", cuda_graph=g, seed=3, **settings), v_ref_mps=25.0)
+            for g in (False, True)]
+
+
+@pytest.mark.parametrize("cls", [MultiModalMPPI, MPPI])
+def test_graph_step_equals_the_eager_step(cp, cls):
+    """The captured-graph step (one upload, one replay, one download) computes what the eager launches do:
+    same random words, same kernels; both splits of MMPPI (modes off, then on) captured and replayed."""
+    eager, graph = _graph_pair(cls)
+    assert graph.ws._device is not None and eager.ws._device is None
+    far, near = [[300.0, 0.0, 0.0, 0.0, 1.0]], [[45.0, 0.3, 0.0, 0.0, 1.0]]
+    for i, obstacles in enumerate([far] * 3 + [near] * 4 + [far] * 2):
+        a, b = (ctl.step(_ego(25.0), obstacles, shift=i % 2 == 0) for ctl in (eager, graph))
+        assert not a.fallback and not b.fallback, (a.status, b.status)
+        assert "device" in b.timings_ms and "rollout" in a.timings_ms
+        assert b.temperature == pytest.approx(a.temperature, rel=1e-5)
+        assert [m.active for m in b.modes] == [m.active for m in a.modes]
+        for ma, mb in zip(a.modes, b.modes, strict=True):
+            assert mb.weight == pytest.approx(ma.weight, abs=1e-4)
+            assert mb.best_sample_cost == pytest.approx(ma.best_sample_cost, rel=1e-5, nan_ok=True)
+        np.testing.assert_allclose(b.u_plan, a.u_plan, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(b.x_plan, a.x_plan, rtol=1e-4, atol=1e-3)
+        assert b.cost == pytest.approx(a.cost, rel=1e-4)
+        assert b.guard == a.guard and b.selected == a.selected
+        np.testing.assert_allclose(b.rollouts, a.rollouts, rtol=1e-4, atol=1e-3)
+    assert len(graph.ws._device._graphs) == (2 if cls is MultiModalMPPI else 1)
+
+
+def test_graph_step_with_a_fixed_temperature(cp):
+    eager, graph = _graph_pair(MultiModalMPPI, temperature_rule="fixed")
+    for _ in range(3):
+        a, b = (ctl.step(_ego(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]]) for ctl in (eager, graph))
+        assert b.temperature == a.temperature == 10.0
+        np.testing.assert_allclose(b.u_plan, a.u_plan, rtol=1e-4, atol=1e-5)
+
+
+def test_device_temperature_matches_the_host_rule(cp):
+    from mmppi.device_step import DeviceStep
+    from mmppi.weights import TemperatureRule
+
+    ctl = MultiModalMPPI(MPPISettings(backend="cuda", cuda_graph=True), v_ref_mps=25.0)
+    k = ctl.ws._device.k["temperature_spread"]
+    assert isinstance(ctl.ws._device, DeviceStep)
+    rng = np.random.default_rng(4)
+    for K, frac in ((2600, 0.01), (65536, 0.01), (10, 0.5), (7, 1.0)):
+        costs = rng.uniform(-50, 900, K).astype(np.float32)
+        costs[:: max(K // 5, 2)] = np.nan
+        costs[1] = np.inf
+        rule = TemperatureRule("spread", 10.0, frac, 0.3)
+        out = cp.zeros(1, cp.float32)
+        k((1,), (256,), (cp.asarray(costs), np.int32(K), np.int32(rule.n_elite(K)), np.float32(10.0),
+                         np.float32(0.3), out))
+        assert float(out[0]) == pytest.approx(rule(costs.astype(float)), rel=1e-5), (K, frac)
+    out = cp.zeros(1, cp.float32)
+    k((1,), (256,), (cp.full(50, cp.nan, cp.float32), np.int32(50), np.int32(2), np.float32(7.0),
+                     np.float32(0.3), out))
+    assert float(out[0]) == 7.0  # no finite cost: lambda0

@@ -105,3 +105,33 @@ def test_steps_reuse_the_same_buffers():
     after = [id(a) for a in (ws.eps, ws.out.cost, ws.out.u_used, ws.p_rows, ws.r_p_rows, ws.means, ws.x)]
     assert before == after
     assert len(ws._r_buffers) == 1  # one re-roll size in a steady encounter: its buffers are reused
+
+
+def test_evaluate_combines_by_the_shares_and_rerolls_each_candidate():
+    ctl = MultiModalMPPI(SETTINGS, v_ref_mps=25.0)
+    x = ego()
+    p, obs = ctl.task.params(x, OBSTACLES)
+    encounter = ctl.activation.update(x, obs, ctl.vehicle, ctl.limits)
+    means = ctl.mode_means(x, obs, encounter)
+    names = [m for m in MODES if m in means]
+    counts = [c for c, m in zip(SETTINGS.mode_counts((True,) * 4), MODES, strict=True) if m in means]
+    assert len(names) == 4
+    ctl.ws.load(x, p, means)
+    ev = ctl.ws.evaluate(names, counts, True, ctl.temperature_rule)
+    assert ev.ok == [0, 1, 2, 3] and ev.shares.sum() == pytest.approx(1.0)
+    means_h = np.stack([ev.stats[i].mean for i in ev.ok])
+    assert np.allclose(ev.seqs[0], np.tensordot(ev.shares, means_h, axes=1))
+    assert np.array_equal(ev.seqs[1:], means_h)
+    cost, traj, _ = ctl.ws.reroll(ev.seqs[:2], ["nominal", "safety"])
+    assert cost == pytest.approx([ev.nominal[0], ev.safety[1]], rel=1e-5)  # float32, other SIMD lanes
+    assert np.allclose(traj[0], ev.traj[0], atol=1e-5)
+    assert len(ev.plot) == len(ev.plot_blocks) == 4 * SETTINGS.plot_rollouts
+
+
+def test_the_graph_step_needs_the_cuda_backend():
+    ctl = MPPI(SETTINGS.replace(cuda_graph=True))  # ignored off cuda
+    assert ctl.ws._device is None
+    with pytest.raises(ValueError, match="graph=True needs the cuda backend"):
+        rate = ctl.task.rate_limits
+        type(ctl.ws)(ctl.ev, ctl.sampler, ctl.layout, {"prior": CostWeights().values()},
+                     {"nominal": CostWeights().values()}, 256, 50, -rate, rate, graph=True)

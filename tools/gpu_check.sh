@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Everything that needs a GPU, in one device call: kernel correctness against the C float64 reference, the
 # NVRTC option sets on the current kernel (tools/gpu_variants.py: IEEE, ftz + approximate div/sqrt, fast math), the
-# CUDA tests, timings of our backends, and a closed-loop campaign on the cuda backend. Run on the device
+# CUDA tests, timings of our backends (eager and captured-graph steps, K = 2600 and 65536), and a closed-loop
+# campaign on the cuda backend. Run on the device
 # machine from the repo root with build/casadi_slim (bash tools/casadi_slim.sh) and
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
 #   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
@@ -22,8 +23,13 @@ echo "== nvrtc options"; python3 tools/gpu_variants.py build/gpu_bundle > "$OUT/
   echo "rc=$?"; cat "$OUT/gpu_variants.jsonl"; tail -3 "$OUT/gpu_variants.err"
 echo "== cuda tests"; python3 -m pytest -q -p no:cacheprovider tests/test_codegen_cuda.py tests/test_mmppi_cuda.py tests/test_peers_torch.py \
   2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
+# the campaign runs the captured-graph step (MPPISettings.cuda_graph) only if its equivalence tests passed
+GRAPH=false; python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py -k graph > "$OUT/pytest_graph.txt" 2>&1 \
+  && GRAPH=true; echo "graph tests passed: $GRAPH"
 echo "== bench"; python3 -m scenarios.cli bench --backend cuda --backend c --controller sampling --peers --repeats 50 --json \
   > "$OUT/bench.json" 2> "$OUT/bench.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench.json"
+echo "== bench K=65536"; python3 -m scenarios.cli bench --backend cuda --controller mmppi --samples 65536 --repeats 30 --json \
+  > "$OUT/bench_65536.json" 2> "$OUT/bench_65536.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench_65536.json"
 echo "== campaign"; python3 -m scenarios.cli campaign --seeds "${SEEDS:-5}" --jobs "${JOBS:-8}" --backend cuda \
-  --controllers mmppi,mppi --out "$OUT/camp" > "$OUT/camp.log" 2>&1
+  --setting cuda_graph=$GRAPH --controllers mmppi,mppi --out "$OUT/camp" > "$OUT/camp.log" 2>&1
 echo "rc=$?"; tail -12 "$OUT/camp.log"; cp "$OUT/camp/results.md" "$OUT/results_cuda.md" 2>/dev/null

@@ -24,12 +24,14 @@ extern "C" __global__ void sobol_normal(const unsigned int *__restrict__ base, i
     out[(long)d * ld + col0 + j] = (REAL)((float)sigma[d % nu] * z);
 }
 
-extern "C" __global__ void hash_normal(unsigned int seed, int dim, int nu, int n, const REAL *__restrict__ sigma,
-                                       REAL *__restrict__ out, int ld, int col0) {
+// The seed is read from device memory: the host stages each call's seed with the rest of a step's upload,
+// so a captured CUDA graph replays the same launch with a new seed.
+extern "C" __global__ void hash_normal(const unsigned int *__restrict__ seed, int dim, int nu, int n,
+                                       const REAL *__restrict__ sigma, REAL *__restrict__ out, int ld, int col0) {
     int j = blockIdx.x * blockDim.x + threadIdx.x;
     int d = blockIdx.y;
     if (j >= n || d >= dim) return;
-    unsigned int key = hash32(seed ^ 0x9e3779b9U);
+    unsigned int key = hash32(seed[0] ^ 0x9e3779b9U);
     float z = std_normal_from_bits(hash32(key ^ hash32((unsigned int)d * (unsigned int)ld + (unsigned int)(col0 + j))));
     out[(long)d * ld + col0 + j] = (REAL)((float)sigma[d % nu] * z);
 }

@@ -21,9 +21,9 @@ __device__ __forceinline__ float block_reduce(float v, float *red, bool take_min
 // grid (M), block NTHREADS. w_j = exp(-(S_j - rho) / lambda) / eta over the finite costs of the mode,
 // 0 for non-finite ones; rho_out[m] = rho (inf when no cost is finite), ess_out[m] = 1 / sum w^2,
 // eta_out[m] = eta = sum_j exp(-(S_j - rho) / lambda) (the mode's share of the total weight needs it).
-extern "C" __global__ void mode_weights(const REAL *__restrict__ cost, const int *__restrict__ start,
-                                        float inv_lambda, REAL *__restrict__ w, REAL *__restrict__ rho_out,
-                                        REAL *__restrict__ ess_out, REAL *__restrict__ eta_out) {
+__device__ void mode_weights_body(const REAL *__restrict__ cost, const int *__restrict__ start,
+                                  float inv_lambda, REAL *__restrict__ w, REAL *__restrict__ rho_out,
+                                  REAL *__restrict__ ess_out, REAL *__restrict__ eta_out) {
     __shared__ float red[NTHREADS];
     const float inf = __int_as_float(0x7f800000);
     const int m = blockIdx.x, s = start[m], e = start[m + 1];
@@ -53,6 +53,21 @@ extern "C" __global__ void mode_weights(const REAL *__restrict__ cost, const int
         eta_out[m] = (REAL)total;
         ess_out[m] = (REAL)(sumsq > 0.0f ? 1.0f / sumsq : __int_as_float(0x7fc00000));
     }
+}
+
+extern "C" __global__ void mode_weights(const REAL *__restrict__ cost, const int *__restrict__ start,
+                                        float inv_lambda, REAL *__restrict__ w, REAL *__restrict__ rho_out,
+                                        REAL *__restrict__ ess_out, REAL *__restrict__ eta_out) {
+    mode_weights_body(cost, start, inv_lambda, w, rho_out, ess_out, eta_out);
+}
+
+// As mode_weights with lambda read from device memory (written by temperature_spread in the same stream):
+// the launch of a captured CUDA graph cannot take a new scalar each step.
+extern "C" __global__ void mode_weights_at(const REAL *__restrict__ cost, const int *__restrict__ start,
+                                           const REAL *__restrict__ lambda, REAL *__restrict__ w,
+                                           REAL *__restrict__ rho_out, REAL *__restrict__ ess_out,
+                                           REAL *__restrict__ eta_out) {
+    mode_weights_body(cost, start, 1.0f / (float)lambda[0], w, rho_out, ess_out, eta_out);
 }
 
 // grid (M, D), block NTHREADS: out[m, d] = sum over the samples j of mode m of u[d, j] w[j]  (u: (D, K)).
