@@ -61,6 +61,7 @@ def compile_rollout(
     threads: int | None = None,
     parallelization: str = "serial",
     fast_math: bool = False,
+    split: bool = False,
 ) -> RolloutEvaluator:
     """Rollout evaluator for a step function.
 
@@ -72,6 +73,7 @@ def compile_rollout(
         threads: OpenMP threads (``c``), worker threads (``casadi`` with ``parallelization="thread"``).
         parallelization: ``casadi`` only: ``Function.map`` mode, ``"serial"`` or ``"thread"``.
         fast_math: ``cuda`` only: compile with NVRTC's fast-math options (opt-in, less accurate).
+        split: ``cuda`` only: the split rollout (dynamics chain, then stage costs over K x T threads).
 
     Returns:
         ``ev(x0, u_mean, eps, group, p, u_lo, u_hi, want_u=False, want_traj=False, out=None)
@@ -86,7 +88,8 @@ def compile_rollout(
     from codegen.sources import generate_rollout_sources
 
     return _from_sources(
-        generate_rollout_sources(step_fn, (dtype,), (backend,)), backend, dtype, horizon, threads, fast_math
+        generate_rollout_sources(step_fn, (dtype,), (backend,)), backend, dtype, horizon, threads, fast_math,
+        split,
     )
 
 
@@ -97,6 +100,7 @@ def load_rollout(
     horizon: int = 50,
     threads: int | None = None,
     fast_math: bool = False,
+    split: bool = False,
 ) -> RolloutEvaluator:
     """Rollout evaluator from pre-generated sources — no CasADi import.
 
@@ -107,17 +111,18 @@ def load_rollout(
         horizon: T (the kernels take it at run time; the evaluator checks shapes against it).
         threads: OpenMP threads for ``c``.
         fast_math: ``cuda`` only: NVRTC fast-math (opt-in, less accurate).
+        split: ``cuda`` only: the split rollout (dynamics chain, then stage costs over K x T threads).
     """
     _check(backend, dtype)
     if backend == "casadi":
         raise ValueError("load_rollout: the casadi backend needs the step function; use compile_rollout")
     sources = source if isinstance(source, RolloutSources) else read_rollout_sources(source)
-    return _from_sources(sources, backend, dtype, horizon, threads, fast_math)
+    return _from_sources(sources, backend, dtype, horizon, threads, fast_math, split)
 
 
 def _from_sources(
     sources: RolloutSources, backend: str, dtype: str, horizon: int, threads: int | None,
-    fast_math: bool = False,
+    fast_math: bool = False, split: bool = False,
 ) -> RolloutEvaluator:
     text = sources.source(backend, dtype)
     if backend == "c":
@@ -126,4 +131,4 @@ def _from_sources(
         return CRollout(text, sources.spec, dtype, horizon, threads)
     from codegen.backend_cuda import CudaRollout
 
-    return CudaRollout(text, sources.spec, dtype, horizon, fast_math=fast_math)
+    return CudaRollout(text, sources.spec, dtype, horizon, fast_math=fast_math, split=split)

@@ -89,6 +89,8 @@ class CudaRollout(RolloutBase):
         horizon: T.
         block_threads: CUDA threads per block (None: chosen from K).
         fast_math: compile with `FAST_MATH_OPTIONS` (opt-in; see there).
+        split: run the split form (``codegen.kernels.CUDA_SPLIT``): the dynamics chain, then the stage
+            costs over K x T threads, then their sums -- three launches; the same results.
     """
 
     backend = "cuda"
@@ -96,17 +98,28 @@ class CudaRollout(RolloutBase):
 
     def __init__(
         self, source: str, spec: dict[str, Any], dtype: str, horizon: int, block_threads: int | None = None,
-        fast_math: bool = False,
+        fast_math: bool = False, split: bool = False,
     ):
         self.cupy = self.xp = require_cupy()
         self.spec, self.dtype, self.horizon, self.block_threads = spec, dtype, int(horizon), block_threads
         self.nx, self.nu, self.np = spec["nx"], spec["nu"], spec["np"]
-        self.fast_math = bool(fast_math)
-        self._kernel = load_module(source, f"{spec['kernel']}_rollout", f"{spec['kernel']}_rollout_{dtype}",
-                                   self.fast_math)
+        self.fast_math, self.split = bool(fast_math), bool(split)
+        name = spec["kernel"]
+        if self.split and f"{name}_stage_cost" not in source:
+            raise ValueError(f"the CUDA source of {name!r} has no split kernels: regenerate it "
+                             "(mmppi codegen)")
+        names = (f"{name}_rollout",) + ((f"{name}_dynamics", f"{name}_stage_cost", f"{name}_sum_stages")
+                                        if self.split else ())
+        kernels = load_module(source, names, f"{name}_rollout_{dtype}", self.fast_math)
+        self._kernel = kernels[0]
+        self._split_kernels = kernels[1:]
+        self._scratch: dict[int, tuple[Any, Any, Any]] = {}  # split: per K, (u_used, traj, stage) buffers
 
     def _run(self, a: RolloutArgs, res: RolloutResult, stream: Any = None) -> None:
         """Launch on ``stream`` (default: the current stream); asynchronous, no host round trip."""
+        if self.split:
+            self._run_split(a, res, stream)
+            return
         null = np.uintp(0)
         args = (
             np.int64(a.samples),
@@ -125,6 +138,27 @@ class CudaRollout(RolloutBase):
         )
         grid, block = _grid(a.samples, self.block_threads)
         self._kernel(grid, block, args, stream=stream)
+
+
+    def _run_split(self, a: RolloutArgs, res: RolloutResult, stream: Any) -> None:
+        """The three launches of the split form; u_used and traj go to scratch buffers when not asked for
+        (allocated on the first call of each K: before any CUDA graph capture of it)."""
+        K, cp = a.samples, self.cupy
+        if K not in self._scratch:
+            self._scratch[K] = (cp.empty((self.horizon, self.nu, K), self.dtype),
+                                cp.empty((self.horizon + 1, self.nx, K), self.dtype),
+                                cp.empty((self.horizon, K), self.dtype))
+        u_s, x_s, stage = self._scratch[K]
+        u_used = u_s if res.u_used is None else res.u_used
+        traj = x_s if res.traj is None else res.traj
+        dynamics, stage_cost, sum_stages = self._split_kernels
+        grid, block = _grid(K, self.block_threads)
+        T, M = np.int32(self.horizon), np.int32(a.groups)
+        dynamics(grid, block, (np.int64(K), T, M, a.x0, a.u_mean, a.eps, a.group, a.p, a.u_lo, a.u_hi, u_used,
+                               traj), stream=stream)
+        stage_cost((-(-K // 128), self.horizon), (128,),
+                   (np.int64(K), T, M, a.group, a.p, u_used, traj, stage), stream=stream)
+        sum_stages(grid, block, (np.int64(K), T, stage, res.cost), stream=stream)
 
 
 class CudaMap(MapBase):

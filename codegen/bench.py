@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-ALL = ("c-float32", "c-float64", "casadi-map-serial", "casadi-map-thread", "casadi-codegen-c", "cuda-float32")
+ALL = ("c-float32", "c-float64", "casadi-map-serial", "casadi-map-thread", "casadi-codegen-c", "cuda-float32",
+       "cuda-float32-split")
 
 
 def _stats(name: str, samples: int, horizon: int, times_s: Sequence[float], **extra: Any) -> dict[str, Any]:
@@ -137,9 +138,10 @@ def bench_rollout(
             fn = fn or ref.mapped(samples)
             n = min(repeats, slow_repeats)
             results.append(_stats(name, samples, horizon, _time(_bind(fn, packed), n, min(warmup, 1))))
-        elif name == "cuda-float32":
+        elif name.startswith("cuda-float32"):
             try:
-                ev = codegen.compile_rollout(step_fn, horizon, backend="cuda", dtype="float32")
+                ev = codegen.compile_rollout(step_fn, horizon, backend="cuda", dtype="float32",
+                                             split=name.endswith("-split"))
             except codegen.CudaUnavailableError:
                 continue
             results.append(cuda_timing(ev, args64, repeats, warmup, name))

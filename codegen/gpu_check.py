@@ -7,8 +7,9 @@ On a machine with CasADi (and gcc), ``write_bundle`` writes into a directory the
     python -m codegen.gpu_check --spec DIR [--repeats 100] [--large 65536]
 
 checks cuda float64 (cost within 1e-11 relative) and float32 (99% of costs within 1e-3 relative, u/traj
-within 1e-3 of max(|ref|, 1)), times cuda-float32 with CUDA events for the bundle's K and for ``--large``
-samples (perturbations drawn on the device), and prints one JSON object.
+within 1e-3 of max(|ref|, 1)), fused and split (``CudaRollout(split=True)``), times cuda-float32 of both
+with CUDA events for the bundle's K and for ``--large`` samples (perturbations drawn on the device), and
+prints one JSON object.
 """
 
 from __future__ import annotations
@@ -62,7 +63,6 @@ def _rel(got: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def check(directory: str | Path, repeats: int = 100, large: int = 65536) -> dict[str, Any]:
     """Correctness and timing of the bundle's CUDA kernels (see module docstring); returns the report."""
     import codegen
-    from codegen.bench import cuda_timing
 
     root = Path(directory)
     data = dict(np.load(root / "reference.npz"))
@@ -77,8 +77,8 @@ def check(directory: str | Path, repeats: int = 100, large: int = 65536) -> dict
         "checks": {},
         "timings": [],
     }
-    for dtype in ("float64", "float32"):
-        ev = codegen.load_rollout(root, backend="cuda", dtype=dtype, horizon=horizon)
+    for dtype, split in (("float64", False), ("float32", False), ("float64", True), ("float32", True)):
+        ev = codegen.load_rollout(root, backend="cuda", dtype=dtype, horizon=horizon, split=split)
         cp = ev.cupy
         out = ev.alloc(k, want_u=True, want_traj=True)
         for a in (out.cost, out.u_used, out.traj):
@@ -97,9 +97,22 @@ def check(directory: str | Path, repeats: int = 100, large: int = 65536) -> dict
         else:
             entry["ok"] = bool(entry["all_written"] and entry["frac_cost_within_1e-3"] >= 0.99
                                and max(u_err, x_err) <= 1e-3)  # fmt: skip
-        report["checks"][f"cuda-{dtype}"] = entry
-    ev = codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=horizon)
+        report["checks"][f"cuda-{dtype}" + ("-split" if split else "")] = entry
+    for split in (False, True):
+        _time_sizes(codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=horizon, split=split),
+                    args, data, horizon, k, large, repeats, report)
+    report["device"] = ev.cupy.cuda.runtime.getDeviceProperties(0)["name"].decode()
+    report["ok"] = all(c["ok"] for c in report["checks"].values())
+    return report
+
+
+def _time_sizes(ev: Any, args: list[Any], data: dict[str, Any], horizon: int, k: int, large: int,
+                repeats: int, report: dict[str, Any]) -> None:
+    """cuda-float32 timings of `ev` at the bundle's K and at `large` samples, appended to the report."""
+    from codegen.bench import cuda_timing
+
     cp = ev.cupy
+    name = "cuda-float32" + ("-split" if ev.split else "")
     for n in sorted({k, large}):
         if n == k:
             a = args
@@ -110,14 +123,11 @@ def check(directory: str | Path, repeats: int = 100, large: int = 65536) -> dict
             group = (np.arange(n) * args[1].shape[0] // n).astype(np.int32)
             a = [args[0], args[1], eps, group, *args[4:]]
         t = cuda_timing(ev, [x if isinstance(x, cp.ndarray) else np.asarray(x) for x in a], repeats, 5,
-                        "cuda-float32")  # fmt: skip
+                        name)  # fmt: skip
         if n in TARGETS_MS:
             t["target_ms"] = TARGETS_MS[n]
             t["meets_target"] = t["median_ms"] <= TARGETS_MS[n]
         report["timings"].append(t)
-    report["device"] = cp.cuda.runtime.getDeviceProperties(0)["name"].decode()
-    report["ok"] = all(c["ok"] for c in report["checks"].values())
-    return report
 
 
 def main(argv: list[str] | None = None) -> int:

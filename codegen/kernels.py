@@ -8,6 +8,8 @@ map, ``NAME_map``:
 rollout, ``NAME_rollout`` (step signature ``(x[nx], u[nu], k[1], p[np]) -> (x_next[nx], cost[1])``):
     x0 (nx,), u_mean (M, T, nu), eps (T, nu, K), group (K,) int32, p (M, np), u_lo/u_hi (nu,)
     → cost (K,), u_used (T, nu, K) or NULL, traj (T+1, nx, K) or NULL.
+    The CUDA source also holds the split form of the same rollout (``CUDA_SPLIT``: the dynamics chain,
+    then the stage costs over K x T threads, then their sums).
     Samples are the last (contiguous) axis of eps/u_used/traj so that the C sample loop and CUDA warps
     read and write unit-stride memory.
 
@@ -244,6 +246,89 @@ extern "C" __global__ void {name}_rollout(long long K, int T, int M, const {t}* 
 """
 
 
+CUDA_SPLIT = """
+/* The split rollout (CudaRollout(split=True)): the same rollout in three launches, so that the serial
+   50-step chain carries the dynamics alone and the costs are evaluated over K x T threads afterwards.
+   1. {name}_dynamics: one thread per sample, the state chain only; writes u_used and traj (always). */
+extern "C" __global__ void {name}_dynamics(long long K, int T, int M, const {t}* __restrict__ x0,
+    const {t}* __restrict__ u_mean, const {t}* __restrict__ eps, const int* __restrict__ group,
+    const {t}* __restrict__ p, const {t}* __restrict__ u_lo, const {t}* __restrict__ u_hi,
+    {t}* __restrict__ u_used, {t}* __restrict__ traj) {{
+  long long j = (long long)blockIdx.x * blockDim.x + threadIdx.x;
+  if (j >= K) return;
+  int m = group[j];
+  const bool bad = (m < 0) || (m >= M);
+  const {t} poison = bad ? {nan} : {zero};
+  if (bad) m = 0;
+  {t} x[NX], v[NU];
+#pragma unroll
+  for (int i = 0; i < NX; i++) {{
+    x[i] = x0[i] + poison;
+    traj[i * K + j] = x[i];
+  }}
+  const {t}* pm = p + (long long)m * NP;
+  for (int t = 0; t < T; t++) {{
+#pragma unroll
+    for (int i = 0; i < NU; i++) {{
+      {t} w = u_mean[((long long)m * T + t) * NU + i] + eps[((long long)t * NU + i) * K + j] + poison;
+      w = (w < u_lo[i] || u_lo[i] != u_lo[i]) ? u_lo[i]
+        : ((w > u_hi[i] || u_hi[i] != u_hi[i]) ? u_hi[i] : w);
+      v[i] = w;
+      u_used[((long long)t * NU + i) * K + j] = w;
+    }}
+    const {t} kf = ({t})t;
+    {name}_dyn(x, 1, v, 1, &kf, 0, pm, 1, x, 1);
+#pragma unroll
+    for (int i = 0; i < NX; i++) traj[((long long)(t + 1) * NX + i) * K + j] = x[i];
+  }}
+}}
+
+/* 2. {name}_stage_cost: grid (ceil(K / blockDim.x), T), stage[t, j] = cost(x_t, u_t, t, p) of sample j. */
+extern "C" __global__ void {name}_stage_cost(long long K, int T, int M, const int* __restrict__ group,
+    const {t}* __restrict__ p, const {t}* __restrict__ u_used, const {t}* __restrict__ traj,
+    {t}* __restrict__ stage) {{
+  long long j = (long long)blockIdx.x * blockDim.x + threadIdx.x;
+  const int t = blockIdx.y;
+  if (j >= K || t >= T) return;
+  int m = group[j];
+  const bool bad = (m < 0) || (m >= M);
+  if (bad) m = 0;
+  {t} x[NX], v[NU], c;
+#pragma unroll
+  for (int i = 0; i < NX; i++) x[i] = traj[((long long)t * NX + i) * K + j];
+#pragma unroll
+  for (int i = 0; i < NU; i++) v[i] = u_used[((long long)t * NU + i) * K + j];
+  const {t} kf = ({t})t;
+  {name}_cost(x, 1, v, 1, &kf, 0, p + (long long)m * NP, 1, &c, 0);
+  stage[(long long)t * K + j] = bad ? {nan} : c;
+}}
+
+/* 3. {name}_sum_stages: cost[j] = sum over t of stage[t, j], in time order as the fused kernel sums. */
+extern "C" __global__ void {name}_sum_stages(long long K, int T, const {t}* __restrict__ stage,
+    {t}* __restrict__ cost) {{
+  long long j = (long long)blockIdx.x * blockDim.x + threadIdx.x;
+  if (j >= K) return;
+  {t} S = {zero};
+  for (int t = 0; t < T; t++) S += stage[(long long)t * K + j];
+  cost[j] = S;
+}}
+"""
+
+
+def split_step(step: Any) -> tuple[Any, Any]:
+    """The step ``(x, u, k, p) -> (x_next, cost)`` as two SX functions of the same inputs, one per output:
+    ``dynamics -> x_next`` and ``stage cost -> cost``; each keeps only the instructions its output needs."""
+    import casadi as ca
+
+    ins = step.sx_in()
+    outs = step.call(ins)
+    names_in = [step.name_in(i) for i in range(step.n_in())]
+    opts = {"cse": True}
+    dyn = ca.Function(f"{step.name()}_dynamics", ins, [outs[0]], names_in, [step.name_out(0)], opts)
+    cost = ca.Function(f"{step.name()}_stage_cost", ins, [outs[1]], names_in, [step.name_out(1)], opts)
+    return dyn, cost
+
+
 def rollout_source(step: Any, style: Style, block: int | None = None) -> tuple[str, Signature]:
     """Source of a rollout kernel ``<name>_rollout`` for step function ``step`` (C or CUDA).
 
@@ -274,4 +359,8 @@ def rollout_source(step: Any, style: Style, block: int | None = None) -> tuple[s
     )
     template = C_ROLLOUT if style.dialect == "c" else CUDA_ROLLOUT
     kernel = template.format(t=style.ctype, **fields)
+    if style.dialect == "cuda":
+        dyn, cost = split_step(step)
+        body += emit_function(dyn, f"{name}_dyn", style) + emit_function(cost, f"{name}_cost", style)
+        kernel += CUDA_SPLIT.format(t=style.ctype, **fields)
     return HEADER.format(name=sig.name) + _prelude(step, style) + body + kernel, sig

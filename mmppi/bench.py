@@ -5,7 +5,8 @@ T = 50, four parameter groups (the four modes' weight vectors), perturbations of
 standard deviations. Timing: medians and p99 of `repeats` calls after warm-up (`codegen.bench`).
 
 * rollout: `c-float32`, `c-float64`, `casadi-map-serial`, `casadi-map-thread`, `casadi-codegen-c`,
-  `cuda-float32` (with CuPy and a GPU; CUDA events, and host wall time);
+  `cuda-float32` and `cuda-float32-split` (the dynamics chain, then the stage costs over K x T threads;
+  with CuPy and a GPU; CUDA events, and host wall time);
 * controller steps: `mmppi-<backend>-step`, `mppi-<backend>-step` — one whole `step()` (sampling,
   rollouts of all modes, weights, re-rolls, combination) from a state where all four modes are active,
   host wall time after the device is synchronised; on cuda both the eager launches and the captured-graph
@@ -90,7 +91,7 @@ def rollout_bench(samples: int = 2600, horizon: int = 50, names: list[str] | Non
     from codegen.bench import ALL, bench_rollout
 
     if names is None:
-        names = [n for n in ALL if n != "cuda-float32" or gpu_name()]
+        names = [n for n in ALL if not n.startswith("cuda-") or gpu_name()]
     results = bench_rollout(samples=samples, names=names, repeats=repeats, **_rollout_inputs(horizon))
     base = next((r["median_ms"] for r in results if r["name"] == "c-float32"), None)
     for r in results:
@@ -101,9 +102,9 @@ def rollout_bench(samples: int = 2600, horizon: int = 50, names: list[str] | Non
 
 def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon: int = 50,
                      repeats: int = 30, warmup: int = 5, fast_math: bool = False,
-                     graph: bool = False) -> dict[str, Any]:
+                     graph: bool = False, split: bool = False) -> dict[str, Any]:
     """Median / p99 wall time of one full `step()` of `kind` ('mmppi' or 'mppi'), and of its parts.
-    `graph`: cuda only, the captured-graph step (`MPPISettings.cuda_graph`)."""
+    cuda only: `graph`, the captured-graph step (`MPPISettings.cuda_graph`); `split`, the split rollout."""
     from mmppi.controller import MPPI, MultiModalMPPI
     from mmppi.settings import MPPISettings
     from model.vehicle import NX, State
@@ -111,7 +112,8 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
     cls = {"mmppi": MultiModalMPPI, "mppi": MPPI}[kind]
     settings = MPPISettings(samples=samples, horizon=horizon, backend=backend,
                             cuda_fast_math=fast_math and backend == "cuda",
-                            cuda_graph=graph and backend == "cuda")
+                            cuda_graph=graph and backend == "cuda",
+                            cuda_rollout="split" if split and backend == "cuda" else "fused")
     ctl = cls(settings, v_ref_mps=BENCH_SPEED_MPS)
     x = np.zeros(NX)
     x[State.VX] = BENCH_SPEED_MPS
@@ -127,7 +129,8 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
             for key, value in plan.timings_ms.items():
                 parts.setdefault(key, []).append(value)
     active = sum(m.active for m in plan.modes)
-    suffix = ("-fastmath" if settings.cuda_fast_math else "") + ("-graph" if settings.cuda_graph else "")
+    suffix = (("-fastmath" if settings.cuda_fast_math else "") + ("-graph" if settings.cuda_graph else "")
+              + ("-split" if settings.cuda_rollout == "split" else ""))
     name = f"{kind}-{backend}-{ctl.settings.dtype}{suffix}-step"
     return {"name": name, "samples": samples, "horizon": horizon,
             "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
@@ -202,7 +205,7 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
     if kind in ("all", "sampling", "rollout"):
         names = ["c-float32", "c-float64", "casadi-map-serial", "casadi-map-thread", "casadi-codegen-c"]
         if "cuda" in backends:
-            names.append("cuda-float32")
+            names += ["cuda-float32", "cuda-float32-split"]
         names = [n for n in names if n.split("-")[0] in backends or n.startswith("casadi")]
         if verbose:
             log.info(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...")
@@ -214,9 +217,11 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                     continue
                 if verbose:
                     log.info(f"{ctl} control step on {backend} ...")
-                for graph in (False, True) if backend == "cuda" else (False,):
+                # cuda: the eager launches, the captured graph, and the graph over the split rollout
+                for graph, split in ((False, False), (True, False), (True, True)) if backend == "cuda" \
+                        else ((False, False),):
                     results.append(controller_bench(ctl, backend, samples, horizon, repeats,
-                                                    fast_math=fast_math, graph=graph))
+                                                    fast_math=fast_math, graph=graph, split=split))
     if kind in ("all", "nlp"):
         if verbose:
             log.info("NLP solves (ipopt with generated / CasADi derivatives, sqp-rti), cold and warm ...")

@@ -112,7 +112,8 @@ class _SamplingController:
             raise ValueError(f"mode_weights needs exactly the modes {MODES}, got {sorted(self.mode_weights)}")
         self.p_safety_weights = safety_weights(self.task.weights)
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
-                                                 s.n_path_segments, s.threads, s.cuda_fast_math)
+                                                 s.n_path_segments, s.threads, s.cuda_fast_math,
+                                                 s.cuda_rollout == "split")
         self.sigma = np.array([s.sigma_steer_rate_radps, s.sigma_jerk_mps3])
         self._warned: set[str] = set()
         self.activation = ModeActivation(s.tcpa_threshold_s, s.dcpa_gate, s.dt_s)

@@ -49,8 +49,9 @@ def generate_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
 @cache
 def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int = 50, n_obstacles: int = 2,
                       n_path_segments: int = 4, threads: int = 0,
-                      fast_math: bool = False) -> RolloutEvaluator:
+                      fast_math: bool = False, split: bool = False) -> RolloutEvaluator:
     """Rollout evaluator `ev(x0, u_mean, eps, group, p, u_lo, u_hi, want_u, want_traj, out)` (see codegen).
+    `split`: cuda only, the split rollout (dynamics chain, then stage costs over K x T threads).
 
     Cached per configuration: building a kernel takes seconds, calling it microseconds.
     """
@@ -68,4 +69,4 @@ def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int =
     else:
         sources = generate_sources(n_obstacles, n_path_segments)
     return codegen.load_rollout(sources, backend=backend, dtype=dtype, horizon=horizon, threads=threads_arg,
-                                fast_math=fast_math and backend == "cuda")
+                                fast_math=fast_math and backend == "cuda", split=split and backend == "cuda")

@@ -27,6 +27,7 @@ DTYPES = ("float32", "float64")
 SAMPLERS = ("sobol", "gaussian")
 COMBINATIONS = ("paper", "nominal-reroll")
 TEMPERATURE_RULES = ("fixed", "spread")
+CUDA_ROLLOUTS = ("fused", "split")
 #: Largest K and T a run may ask for: beyond this a typo would allocate gigabytes (see `check_work`).
 MAX_SAMPLES, MAX_HORIZON = 1 << 20, 1000
 
@@ -165,6 +166,9 @@ class MPPISettings(ControllerSettings):
     # cuda backend: each step is one upload, one replay of a captured CUDA graph of the whole step and one
     # download (mmppi.device_step); off: the eager launches with their host round trips. Ignored elsewhere
     cuda_graph: bool = False
+    # cuda backend: "fused" (one thread per sample: dynamics and cost in one 50-step chain) or "split" (the
+    # dynamics chain alone, then the stage costs over K x T threads; codegen.kernels.CUDA_SPLIT)
+    cuda_rollout: str = "fused"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -191,6 +195,7 @@ class MPPISettings(ControllerSettings):
         self._check_choice("temperature_rule", TEMPERATURE_RULES)
         self._check_bool("cuda_fast_math")
         self._check_bool("cuda_graph")
+        self._check_choice("cuda_rollout", CUDA_ROLLOUTS)
         check_work(self.samples, self.horizon)
         if self.samples > MAX_SAMPLES:
             raise self._bad("samples", f"<= {MAX_SAMPLES}")

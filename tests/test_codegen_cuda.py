@@ -26,6 +26,8 @@ def test_rollout_cuda_source_compiles_to_ptx(toy_step, tmp_path, dtype):
     assert "#include" not in src
     ptx = nvcc_ptx(src, tmp_path / f"rollout_{dtype}.cu")
     assert ".entry toy_step_rollout" in ptx
+    for kernel in ("dynamics", "stage_cost", "sum_stages"):  # the split form of the same rollout
+        assert f".entry toy_step_{kernel}" in ptx
     if dtype == "float32":
         # (the PTX itself has a few f64 ops: CUDA's sinf/cosf reduce huge arguments in double)
         assert "double" not in src
@@ -53,15 +55,28 @@ def test_cuda_map_matches_casadi(rng, dtype, tol):
         assert rel_err(cp.asnumpy(g), r).max() <= tol
 
 
+def test_split_step_computes_the_step(toy_step, rng):
+    from codegen.kernels import split_step
+
+    dyn, cost = split_step(toy_step)
+    assert dyn.n_out() == cost.n_out() == 1 and dyn.n_instructions() < toy_step.n_instructions()
+    for _ in range(5):
+        ins = [rng.normal(size=toy_step.sparsity_in(i).shape) for i in range(toy_step.n_in())]
+        x_next, c = toy_step(*ins)
+        assert np.array_equal(np.asarray(dyn(*ins)), np.asarray(x_next))
+        assert float(cost(*ins)) == float(c)
+
+
 @pytest.mark.cuda
+@pytest.mark.parametrize("split", [False, True], ids=["fused", "split"])
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
-def test_cuda_rollout_matches_c(toy_step, rng, dtype):
+def test_cuda_rollout_matches_c(toy_step, rng, dtype, split):
     cp = _cupy()
     args = rollout_inputs(rng, k=1000)
     ref = codegen.compile_rollout(toy_step, T, backend="c", dtype="float64")(
         *args, want_u=True, want_traj=True
     )
-    ev = codegen.compile_rollout(toy_step, T, backend="cuda", dtype=dtype)
+    ev = codegen.compile_rollout(toy_step, T, backend="cuda", dtype=dtype, split=split)
     dev = [cp.asarray(a) for a in args]
     out = ev.alloc(1000, want_u=True, want_traj=True)
     for a in (out.cost, out.u_used, out.traj):
@@ -78,12 +93,13 @@ def test_cuda_rollout_matches_c(toy_step, rng, dtype):
 
 
 @pytest.mark.cuda
-def test_cuda_rollout_nan_and_bad_group(toy_step, rng):
+@pytest.mark.parametrize("split", [False, True], ids=["fused", "split"])
+def test_cuda_rollout_nan_and_bad_group(toy_step, rng, split):
     cp = _cupy()
     x0, u_mean, eps, group, p, lo, hi = rollout_inputs(rng, k=64)
     eps[3, 0, 7] = np.nan
     group[9] = 99  # out of range: the kernel poisons that sample instead of reading out of bounds
-    ev = codegen.compile_rollout(toy_step, T, backend="cuda", dtype="float32")
+    ev = codegen.compile_rollout(toy_step, T, backend="cuda", dtype="float32", split=split)
     res = ev(*(cp.asarray(a) for a in (x0, u_mean, eps, group, p, lo, hi)))
     cost = cp.asnumpy(res.cost)
     assert np.isnan(cost[7]) and np.isnan(cost[9])

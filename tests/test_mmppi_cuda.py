@@ -151,6 +151,19 @@ def test_graph_step_equals_the_eager_step(cp, cls):
     assert len(graph.ws._device._graphs) == (2 if cls is MultiModalMPPI else 1)
 
 
+def test_graph_step_over_the_split_rollout(cp):
+    """The split rollout (dynamics chain, then stage costs over K x T threads) inside the captured step."""
+    eager = MultiModalMPPI(MPPISettings(backend="cuda", seed=3), v_ref_mps=25.0)
+    split = MultiModalMPPI(MPPISettings(backend="cuda", seed=3, cuda_graph=True, cuda_rollout="split"),
+                           v_ref_mps=25.0)
+    assert split.ev.split and not eager.ev.split
+    for _ in range(4):
+        a, b = (ctl.step(_ego(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]]) for ctl in (eager, split))
+        assert not b.fallback
+        assert b.cost == pytest.approx(a.cost, rel=1e-4)
+        np.testing.assert_allclose(b.u_plan, a.u_plan, rtol=1e-3, atol=1e-4)
+
+
 def test_graph_step_with_a_fixed_temperature(cp):
     eager, graph = _graph_pair(MultiModalMPPI, temperature_rule="fixed")
     for _ in range(3):

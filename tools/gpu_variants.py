@@ -1,5 +1,6 @@
 """GPU experiment (run on the device): cuda-float32 rollout timings of the bundle's kernel under NVRTC
-option sets and block sizes, with the cost error against the C float64 reference. Prints JSON."""
+option sets, block sizes and the fused or split kernels, with the cost error against the C float64
+reference. Prints JSON."""
 
 import json
 import sys
@@ -20,14 +21,16 @@ for label, opts in [("default", ("--std=c++14",)),
                     ("ftz+approx-div-sqrt",
                      ("--std=c++14", "-ftz=true", "-prec-div=false", "-prec-sqrt=false"))]:
     bc.NVRTC_OPTIONS = opts
-    for block in (32, 64, 128):
-        ev = codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=int(data["horizon"]))
+    for block, split in ((32, False), (64, False), (128, False), (None, True), (128, True)):
+        ev = codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=int(data["horizon"]),
+                                  split=split)
         ev.block_threads = block
         cp = ev.cupy
         res = ev(*[cp.asarray(a) for a in args])
         cost = cp.asnumpy(res.cost).astype(float)
         rel = np.abs(cost - data["ref_cost"]) / np.maximum(np.abs(data["ref_cost"]), 1.0)
         t = cuda_timing(ev, args, 100, 5, "cuda-float32")
-        out.append({"options": label, "block": block, "median_ms": t["median_ms"], "p99_ms": t["p99_ms"],
-                    "worst_cost_rel": float(rel.max()), "frac_within_1e-3": float(np.mean(rel < 1e-3))})
+        out.append({"options": label, "block": block, "split": split, "median_ms": t["median_ms"],
+                    "p99_ms": t["p99_ms"], "worst_cost_rel": float(rel.max()),
+                    "frac_within_1e-3": float(np.mean(rel < 1e-3))})
         print(json.dumps(out[-1]), flush=True)
