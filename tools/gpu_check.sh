@@ -6,6 +6,8 @@
 # machine from the repo root with build/casadi_slim (bash tools/casadi_slim.sh) and
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
 #   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
+#   PART: all (default), check (everything but the campaign) or campaign (two calls fit the per-call limit).
+#   GRAPH: true/false, the campaign's MPPISettings.cuda_graph (default: true if the graph tests pass here).
 # The missing Python packages travel as wheels: bash tools/gpu_wheels.sh (writes .whl/, carry it too).
 set -u
 # Packages the device image lacks (dask/distributed for the campaign, daqp for SQP-RTI, pytorch_mppi and its
@@ -16,6 +18,8 @@ OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
 python3 -c "import cupy, numpy, scipy; print('cupy', cupy.__version__, 'numpy', numpy.__version__)"
+PART=${PART:-all}
+if [ "$PART" != campaign ]; then
 echo "== gpu_check"; python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 200 --large 65536 \
   > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"; echo "rc=$?"
 grep -E 'worst_cost_rel|traj_err|median_ms|"ok"' "$OUT/gpu_check.json" | head -20; tail -3 "$OUT/gpu_check.err"
@@ -23,13 +27,18 @@ echo "== nvrtc options"; python3 tools/gpu_variants.py build/gpu_bundle > "$OUT/
   echo "rc=$?"; cat "$OUT/gpu_variants.jsonl"; tail -3 "$OUT/gpu_variants.err"
 echo "== cuda tests"; python3 -m pytest -q -p no:cacheprovider tests/test_codegen_cuda.py tests/test_mmppi_cuda.py tests/test_peers_torch.py \
   2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
-# the campaign runs the captured-graph step (MPPISettings.cuda_graph) only if its equivalence tests passed
-GRAPH=false; python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py -k graph > "$OUT/pytest_graph.txt" 2>&1 \
-  && GRAPH=true; echo "graph tests passed: $GRAPH"
 echo "== bench"; python3 -m scenarios.cli bench --backend cuda --backend c --controller sampling --peers --repeats 50 --json \
   > "$OUT/bench.json" 2> "$OUT/bench.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench.json"
 echo "== bench K=65536"; python3 -m scenarios.cli bench --backend cuda --controller mmppi --samples 65536 --repeats 30 --json \
   > "$OUT/bench_65536.json" 2> "$OUT/bench_65536.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench_65536.json"
+fi
+[ "$PART" = check ] && exit 0
+# the campaign runs the captured-graph step (MPPISettings.cuda_graph) only if its equivalence tests pass
+if [ -z "${GRAPH:-}" ]; then
+  GRAPH=false; python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py -k graph > "$OUT/pytest_graph.txt" 2>&1 \
+    && GRAPH=true
+fi
+echo "campaign with cuda_graph=$GRAPH"
 echo "== campaign"; python3 -m scenarios.cli campaign --seeds "${SEEDS:-5}" --jobs "${JOBS:-8}" --backend cuda \
   --setting cuda_graph=$GRAPH --controllers mmppi,mppi --out "$OUT/camp" > "$OUT/camp.log" 2>&1
 echo "rc=$?"; tail -12 "$OUT/camp.log"; cp "$OUT/camp/results.md" "$OUT/results_cuda.md" 2>/dev/null
