@@ -17,9 +17,13 @@ from codegen.build import CompileError, atomic_write, cache_dir, source_hash
 from codegen.emit import Signature
 from codegen.evaluator import MapBase, RolloutBase
 
-#: NVRTC options. No fast-math by default: it flushes denormals and approximates sin/exp, and the results
-#: must match the C backend and CasADi.
-NVRTC_OPTIONS = ("--std=c++14",)
+#: IEEE-exact float32 division and square root, denormals kept: the reference option set.
+IEEE_NVRTC_OPTIONS = ("--std=c++14",)
+#: Default NVRTC options: float32 denormals flushed to zero and division / square root to within 2 ulp
+#: (float64 code is unaffected); sin/exp/log stay the accurate library versions. Measured on the vehicle
+#: rollout (K = 2600, T = 50): H100 0.145 ms against 0.254 ms IEEE, worst float32 cost error 4.5e-6 against
+#: the float64 reference (H200: 5.2e-6), inside the float32 accuracy tests (BENCHMARKS.md).
+NVRTC_OPTIONS = IEEE_NVRTC_OPTIONS + ("-ftz=true", "-prec-div=false", "-prec-sqrt=false")
 #: Opt-in (`fast_math=True`): hardware approximations of sin/cos/exp/log/div/sqrt and flushed denormals.
 #: Measured on an H100 for the vehicle step (K = 2600, T = 50): 3.1x faster, worst float32 rollout cost
 #: error 5.8e-5 against the float64 reference (BENCHMARKS.md).

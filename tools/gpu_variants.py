@@ -16,10 +16,9 @@ data = dict(np.load(f"{root}/reference.npz"))
 names = ("x0", "u_mean", "eps", "group", "p", "u_lo", "u_hi")
 args = [data[n] for n in names]
 out = []
-for label, opts in [("default", ("--std=c++14",)),
-                    ("fast-math", ("--std=c++14", "--use_fast_math")),
-                    ("ftz+approx-div-sqrt",
-                     ("--std=c++14", "-ftz=true", "-prec-div=false", "-prec-sqrt=false"))]:
+for label, opts in [("ieee", bc.IEEE_NVRTC_OPTIONS),
+                    ("ftz+approx-div-sqrt (default)", bc.NVRTC_OPTIONS),
+                    ("fast-math", bc.IEEE_NVRTC_OPTIONS + bc.FAST_MATH_OPTIONS)]:
     bc.NVRTC_OPTIONS = opts
     for block, split in ((32, False), (64, False), (128, False), (None, True), (128, True)):
         ev = codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=int(data["horizon"]),
