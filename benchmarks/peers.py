@@ -281,8 +281,12 @@ def peer_rows(
             logging.getLogger("mmppi").info(f"pytorch_mppi on {device}, K = {samples}, T = {horizon} ...")
         row = pytorch_mppi_bench(device, samples, horizon, repeats)
         for kind in ("mmppi", "mppi"):
-            mine = by_name.get(f"{kind}-{backend}-float32-step")
+            # on cuda our fastest step of the same run (eager, graph, graph over the split rollout)
+            variants = ("-graph-split", "-graph", "") if backend == "cuda" else ("",)
+            timed = [by_name[n] for v in variants if (n := f"{kind}-{backend}-float32{v}-step") in by_name]
+            mine = min(timed, key=lambda r: r["median_ms"], default=None)
             if mine:
+                row[f"ours_{kind}"] = mine["name"]
                 row[f"ratio_to_{kind}"] = row["median_ms"] / mine["median_ms"]
         rows.append(row)
     return rows

@@ -55,3 +55,21 @@ def test_an_op_without_a_torch_form_is_named():
     f = ca.Function("f", [x, u, k, p], [ca.fmod(x * u, 2.0), x])
     with pytest.raises(ValueError, match="OP_FMOD"):
         torch_step_source(f)
+
+
+def test_the_peer_ratio_is_to_our_fastest_step_of_the_same_run(monkeypatch):
+    import benchmarks.peers as peers
+
+    pytest.importorskip("pytorch_mppi")
+    monkeypatch.setattr(peers, "pytorch_mppi_bench", lambda device, *a: {"name": f"pytorch_mppi-{device}",
+                                                                          "median_ms": 120.0})
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    ours = [{"name": n, "median_ms": t} for n, t in (
+        ("mmppi-c-float32-step", 6.0), ("mppi-c-float32-step", 4.0), ("mmppi-cuda-float32-step", 3.0),
+        ("mmppi-cuda-float32-graph-step", 0.4), ("mmppi-cuda-float32-graph-split-step", 0.3),
+        ("mppi-cuda-float32-graph-step", 0.2))]
+    cpu, gpu = peers.peer_rows(ours, verbose=False)
+    assert cpu["ratio_to_mmppi"] == pytest.approx(20.0) and cpu["ratio_to_mppi"] == pytest.approx(30.0)
+    assert gpu["ours_mmppi"] == "mmppi-cuda-float32-graph-split-step"
+    assert gpu["ratio_to_mmppi"] == pytest.approx(400)
+    assert gpu["ours_mppi"] == "mppi-cuda-float32-graph-step" and gpu["ratio_to_mppi"] == pytest.approx(600)
