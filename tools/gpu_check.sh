@@ -23,14 +23,14 @@ if [ "$PART" != campaign ]; then
 echo "== gpu_check"; python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 200 --large 65536 \
   > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"; echo "rc=$?"
 grep -E 'worst_cost_rel|traj_err|median_ms|"ok"' "$OUT/gpu_check.json" | head -20; tail -3 "$OUT/gpu_check.err"
-echo "== nvrtc options"; python3 tools/gpu_variants.py build/gpu_bundle > "$OUT/gpu_variants.jsonl" 2> "$OUT/gpu_variants.err"; \
-  echo "rc=$?"; cat "$OUT/gpu_variants.jsonl"; tail -3 "$OUT/gpu_variants.err"
 echo "== cuda tests"; python3 -m pytest -q -p no:cacheprovider tests/test_codegen_cuda.py tests/test_mmppi_cuda.py tests/test_peers_torch.py \
   2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
 echo "== bench"; python3 -m scenarios.cli bench --backend cuda --backend c --controller sampling --peers --repeats 50 --json \
   > "$OUT/bench.json" 2> "$OUT/bench.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench.json"
 echo "== bench K=65536"; python3 -m scenarios.cli bench --backend cuda --controller mmppi --samples 65536 --repeats 30 --json \
   > "$OUT/bench_65536.json" 2> "$OUT/bench_65536.err"; echo "rc=$?"; grep -E '"name"|"median_ms"' "$OUT/bench_65536.json"
+echo "== nvrtc options"; python3 tools/gpu_variants.py build/gpu_bundle > "$OUT/gpu_variants.jsonl" 2> "$OUT/gpu_variants.err"; \
+  echo "rc=$?"; cat "$OUT/gpu_variants.jsonl"; tail -3 "$OUT/gpu_variants.err"
 fi
 [ "$PART" = check ] && exit 0
 # the campaign runs the captured-graph step (MPPISettings.cuda_graph) only if its equivalence tests pass
