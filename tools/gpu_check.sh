@@ -35,8 +35,11 @@ fi
 [ "$PART" = check ] && exit 0
 # the campaign runs the captured-graph step (MPPISettings.cuda_graph) only if its equivalence tests pass
 if [ -z "${GRAPH:-}" ]; then
-  GRAPH=false; python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py -k graph > "$OUT/pytest_graph.txt" 2>&1 \
-    && GRAPH=true
+  if [ ! -s "$OUT/pytest_cuda.txt" ]; then
+    python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py -k graph > "$OUT/pytest_cuda.txt" 2>&1
+  fi
+  GRAPH=false
+  grep -q "passed" "$OUT/pytest_cuda.txt" && ! grep -qE "(FAILED|ERROR).*graph" "$OUT/pytest_cuda.txt" && GRAPH=true
 fi
 echo "campaign with cuda_graph=$GRAPH"
 echo "== campaign"; python3 -m scenarios.cli campaign --seeds "${SEEDS:-5}" --jobs "${JOBS:-8}" --backend cuda \
