@@ -135,3 +135,18 @@ def test_the_graph_step_needs_the_cuda_backend():
         rate = ctl.task.rate_limits
         type(ctl.ws)(ctl.ev, ctl.sampler, ctl.layout, {"prior": CostWeights().values()},
                      {"nominal": CostWeights().values()}, 256, 50, -rate, rate, graph=True)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_the_staging_parts_do_not_overlap(dtype):
+    ctl = MultiModalMPPI(SETTINGS.replace(dtype=dtype), v_ref_mps=25.0)
+    ws = ctl.ws
+    assert ws.words.shape == (len(MODES), ctl.sampler.words_per_block) and ws.words.dtype == np.uint32
+    p, _ = ctl.task.params(ego(), OBSTACLES)
+    ws._words_h[:] = 0xFFFFFFFF
+    ws.load(ego(), p, {m: np.full((50, 2), i + 1.0) for i, m in enumerate(MODES)})
+    assert np.array_equal(ws.x, ego().astype(dtype)) and np.array_equal(ws._p_dev, p.astype(dtype))
+    assert all(np.all(ws.means[i] == i + 1.0) for i in range(len(MODES)))
+    assert np.all(ws.words == 0xFFFFFFFF)
+    for a in (ws.x, ws.means, ws._p_dev, ws.words):
+        assert a.ctypes.data % 8 == 0
