@@ -20,6 +20,9 @@ One control step of `MultiModalMPPI.step` is a pipeline of short calls:
    undo braking;
 6. finish: the first input is applied; the applied plan, shifted, is the next step's prior.
 
+Steps 3-5 up to the guard's choice are one `RolloutWorkspace.evaluate` call (`mmppi.workspace`); on cuda
+with `cuda_graph` that is one upload, one CUDA graph replay and one download (`mmppi.device_step`).
+
 `combination = "nominal-reroll"` keeps the earlier rule as an ablation: the mode means are re-rolled under
 the *nominal* weights and blended by softmax(-(C_m - min C) / combine_temperature), the blend kept only if
 its nominal cost is no higher than the best mode mean's.
