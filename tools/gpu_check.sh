@@ -6,7 +6,8 @@
 # machine from the repo root with build/casadi_slim (bash tools/casadi_slim.sh) and
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
 #   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
-#   PART: all (default), check (everything but the campaign) or campaign (two calls fit the per-call limit).
+#   PART: all (default), check (everything but the campaign) or campaign (two calls fit the per-call limit);
+#   quick: only the kernel checks, the CUDA tests and the cuda steps.
 #   GRAPH: true/false, the campaign's MPPISettings.cuda_graph (default: true if the graph tests pass here).
 # The missing Python packages travel as wheels: bash tools/gpu_wheels.sh (writes .whl/, carry it too).
 set -u
@@ -19,6 +20,14 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
 python3 -c "import cupy, numpy, scipy; print('cupy', cupy.__version__, 'numpy', numpy.__version__)"
 PART=${PART:-all}
+if [ "$PART" = quick ]; then  # the least that decides the defaults: kernel checks, the CUDA tests, the cuda steps
+  python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 50 --large 65536 > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"
+  grep -E '"cuda-|worst_cost_rel|"name"|median_ms|"ok"' "$OUT/gpu_check.json" | head -40
+  python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py tests/test_codegen_cuda.py 2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
+  python3 -m scenarios.cli bench --backend cuda --controller sampling --repeats 50 --json > "$OUT/bench.json" 2> "$OUT/bench.err"
+  grep -E '"name"|"median_ms"|"p99_ms"' "$OUT/bench.json"
+  exit 0
+fi
 if [ "$PART" != campaign ]; then
 echo "== gpu_check"; python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 200 --large 65536 \
   > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"; echo "rc=$?"
