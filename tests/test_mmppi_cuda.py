@@ -135,6 +135,7 @@ def test_graph_step_equals_the_eager_step(cp, cls):
     assert graph.ws._device is not None and eager.ws._device is None
     far, near = [[300.0, 0.0, 0.0, 0.0, 1.0]], [[45.0, 0.3, 0.0, 0.0, 1.0]]
     for i, obstacles in enumerate([far] * 3 + [near] * 4 + [far] * 2):
+        graph.u_last = eager.u_last.copy()  # the same prior: float32 rounding of the blend must not pile up
         a, b = (ctl.step(_ego(25.0), obstacles, shift=i % 2 == 0) for ctl in (eager, graph))
         assert not a.fallback and not b.fallback, (a.status, b.status)
         assert "device" in b.timings_ms and "rollout" in a.timings_ms
