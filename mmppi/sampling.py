@@ -170,15 +170,15 @@ class SobolSampler(_Sampler):
         return out
 
     def _prepare(self, groups: int) -> Any:
-        """Fresh digital shifts (groups, D): one draw and, on the GPU, one host-to-device copy per call."""
-        shifts = self.rng.integers(0, 2**32, size=(groups, self.dim), dtype=np.uint32)
-        return self.xp.asarray(shifts) if self.backend == "cuda" else shifts
+        """Fresh digital shifts (groups, D) for the c and numpy fills (cuda: `draw` and `launch`)."""
+        return self.draw([0] * groups)
 
     @property
     def words_per_block(self) -> int:  # type: ignore[override]
         return self.dim  # one digital shift per dimension
 
     def draw(self, counts: list[int]) -> np.ndarray:
+        """Fresh random digital shifts (blocks, D), one per block and dimension."""
         return self.rng.integers(0, 2**32, size=(len(counts), self.dim), dtype=np.uint32)
 
     def launch(self, counts: list[int], out: Any, words: Any) -> None:
