@@ -338,14 +338,6 @@ class MultiModalMPPI(_SamplingController):
         return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
                             t0, encounter, lam, ess, guard)
 
-    def _reroll_scored(self, seqs: np.ndarray, plot_u: Any):
-        """Each sequence re-rolled from the loaded state under the nominal and under the safety weights:
-        (nominal costs (n,), safety costs (n,), trajectories (n, T+1, nx), plot trajectories)."""
-        n = len(seqs)
-        roles = ["nominal"] * n + ["safety"] * n
-        cost, traj, plot = self.ws.reroll(np.concatenate([seqs, seqs]), roles, plot_u)
-        return cost[:n], cost[n:], traj[:n], plot
-
     def _guard(self, ev: Any, ok: list[ModeStats]) -> tuple[np.ndarray, np.ndarray, float, str]:
         """The combination sum_m a_m ubar_m unless it is less safe than the safest mode mean by more than
         `guard_tolerance`; then the mode mean with the largest share among the safe enough ones.
@@ -361,7 +353,7 @@ class MultiModalMPPI(_SamplingController):
         """Ablation: re-roll the mode means under the nominal weights and blend them by those costs."""
         s = self.settings
         n = len(means_h)
-        raw_nominal, safety, traj, plot = self._reroll_scored(means_h, plot_u)
+        raw_nominal, safety, traj, plot = self.ws.reroll_scored(means_h, plot_u)
         nominal = np.where(np.isfinite(raw_nominal), raw_nominal, np.inf)
         if not np.isfinite(nominal).any():
             raise FloatingPointError("every mode mean has a non-finite cost")

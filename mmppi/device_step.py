@@ -47,9 +47,8 @@ class DeviceStep:
         source = f"#define REAL {real}\n" + (_KERNELS / "step.cu").read_text()
         self.k = dict(zip(_STEP_KERNELS, load_module(source, _STEP_KERNELS, f"mmppi_step_{ws.dtype}"),
                           strict=True))
-        source = f"#define REAL {real}\n" + (_KERNELS / "weights.cu").read_text()
-        self.k["mode_weights_at"], self.k["weighted_means"] = load_module(
-            source, ("mode_weights_at", "weighted_means"), f"mmppi_weights_{ws.dtype}")
+        weigher = ws._weigher  # the workspace's GpuModeWeights: the same loaded weights module
+        self.k["mode_weights_at"], self.k["weighted_means"] = weigher.weights_at, weigher.weighted_means
         self.stream = self.cp.cuda.Stream(non_blocking=True)
         self._graphs: dict[tuple, dict[str, Any]] = {}
 

@@ -190,8 +190,9 @@ class GpuModeWeights:
         from codegen.backend_cuda import load_module
 
         source = f"#define REAL {real}\n" + (Path(__file__).with_name("kernels") / "weights.cu").read_text()
-        self._weights, self._means = load_module(source, ("mode_weights", "weighted_means"),
-                                                 f"mmppi_weights_{dtype}")
+        # mode_weights_at (lambda in device memory) serves the captured-graph step (mmppi.device_step)
+        self._weights, self.weights_at, self.weighted_means = load_module(
+            source, ("mode_weights", "mode_weights_at", "weighted_means"), f"mmppi_weights_{dtype}")
         self._starts: dict[tuple[int, ...], Any] = {}
 
     def __call__(self, costs: Any, counts: list[int], lam: float, u_flat: Any):
@@ -207,7 +208,7 @@ class GpuModeWeights:
         means = cp.empty((m, d), dtype=self.dtype)
         self._weights((m,), (256,), (costs, start, np.float32(1.0 / lam), w, stats[:m], stats[m:2 * m],
                                      stats[2 * m:]))
-        self._means((m, d), (256,), (u_flat, np.int32(k), start, w, means))
+        self.weighted_means((m, d), (256,), (u_flat, np.int32(k), start, w, means))
         host = cp.asnumpy(stats).astype(float)  # the one synchronisation of the weighting
         with np.errstate(divide="ignore"):
             log_eta = np.log(host[2 * m:])

@@ -348,12 +348,18 @@ class RolloutWorkspace:
         means_h = np.stack([to_host(stats[i].mean) for i in ok]).astype(float)
         shares = mode_shares([stats[i].rho for i in ok], [stats[i].log_eta for i in ok], lam)
         seqs = np.concatenate([np.tensordot(shares, means_h, axes=1)[None], means_h])
-        n = len(seqs)
-        cost, traj, plot = self.reroll(np.concatenate([seqs, seqs]), ["nominal"] * n + ["safety"] * n, plot_u)
+        nominal, safety, traj, plot = self.reroll_scored(seqs, plot_u)
         host = list(stats)
         for j, i in enumerate(ok):
             host[i] = dataclasses.replace(stats[i], mean=means_h[j])
-        return StepEval(host, ok, lam, shares, seqs, cost[:n], cost[n:], traj[:n], plot, blocks)
+        return StepEval(host, ok, lam, shares, seqs, nominal, safety, traj, plot, blocks)
+
+    def reroll_scored(self, seqs: np.ndarray, plot_u: Any = None):
+        """Each sequence (n, T, nu) re-rolled under the nominal and under the safety weights, in one call:
+        (nominal costs (n,), safety costs (n,), trajectories (n, T+1, nx), plot trajectories)."""
+        n = len(seqs)
+        cost, traj, plot = self.reroll(np.concatenate([seqs, seqs]), ["nominal"] * n + ["safety"] * n, plot_u)
+        return cost[:n], cost[n:], traj[:n], plot
 
 
 def to_host(a: Any) -> np.ndarray:
