@@ -7,7 +7,8 @@
 # build/gpu_bundle (python -m mmppi.bench --gpu-bundle build/gpu_bundle) carried. Writes to $OUT.
 #   SEEDS (default 5) seeds per scenario and controller for the campaign; JOBS (default 8) worker processes.
 #   PART: all (default), check (everything but the campaign) or campaign (two calls fit the per-call limit);
-#   quick: only the kernel checks, the CUDA tests and the cuda steps.
+#   quick: only the kernel checks, the CUDA tests and the cuda steps; quick+campaign: those, then the campaign
+#   (the most that one call holds when device time is short).
 #   GRAPH: true/false, the campaign's MPPISettings.cuda_graph (default: true if the graph tests pass here).
 # The missing Python packages travel as wheels: bash tools/gpu_wheels.sh (writes .whl/, carry it too).
 set -u
@@ -20,15 +21,18 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv | tee "$OUT/gpu.txt"
 python3 -c "import cupy, numpy, scipy; print('cupy', cupy.__version__, 'numpy', numpy.__version__)"
 PART=${PART:-all}
-if [ "$PART" = quick ]; then  # the least that decides the defaults: kernel checks, the CUDA tests, the cuda steps
+case "$PART" in all|check|campaign|quick|quick+campaign) ;; *) echo "unknown PART=$PART (all, check, campaign, quick, quick+campaign)"; exit 2;; esac
+if [ "$PART" = quick ] || [ "$PART" = quick+campaign ]; then  # the least that decides the defaults: kernel checks, the CUDA tests, the cuda steps
   python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 50 --large 65536 > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"
   grep -E '"cuda-|worst_cost_rel|"name"|median_ms|"ok"' "$OUT/gpu_check.json" | head -40
   python3 -m pytest -q -p no:cacheprovider tests/test_mmppi_cuda.py tests/test_codegen_cuda.py 2>&1 | tee "$OUT/pytest_cuda.txt" | tail -8
   python3 -m scenarios.cli bench --backend cuda --controller sampling --repeats 50 --json > "$OUT/bench.json" 2> "$OUT/bench.err"
   grep -E '"name"|"median_ms"|"p99_ms"' "$OUT/bench.json"
-  exit 0
+  python3 -m scenarios.cli bench --backend cuda --controller mmppi --samples 65536 --repeats 20 --json \
+    > "$OUT/bench_65536.json" 2> "$OUT/bench_65536.err"; grep -E '"name"|"median_ms"' "$OUT/bench_65536.json"
+  [ "$PART" = quick ] && exit 0
 fi
-if [ "$PART" != campaign ]; then
+if [ "$PART" = all ] || [ "$PART" = check ]; then
 echo "== gpu_check"; python3 -m codegen.gpu_check --spec build/gpu_bundle --repeats 200 --large 65536 \
   > "$OUT/gpu_check.json" 2> "$OUT/gpu_check.err"; echo "rc=$?"
 grep -E 'worst_cost_rel|traj_err|median_ms|"ok"' "$OUT/gpu_check.json" | head -20; tail -3 "$OUT/gpu_check.err"
