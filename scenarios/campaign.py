@@ -114,6 +114,9 @@ def _row(group: list[dict[str, Any]]) -> dict[str, Any]:
     clear = [r["min_clearance_m"] for r in group if r["min_clearance_m"] is not None]
     return {
         "n": n, **count, "interval": wilson_interval(count["success"], n),
+        "goal": sum(r.get("end") == "goal" for r in group),
+        # stood still with the way ahead clear at some point (no success unless it drove on to the goal)
+        "still_clear": sum(r.get("stopped_clear_s") is not None for r in group),
         "brake_weighed": sum(r.get("mode_share_max", {}).get("brake", 0.0) >= BRAKE_SHARE_WEIGHED
                              for r in group),
         "faster": sum(1 for r in group if r.get("speed_at_first_obstacle_mps") is not None
@@ -154,17 +157,19 @@ def controller_label(summary: dict[str, Any]) -> str:
 
 
 def aggregate_table(rows: list[dict[str, Any]]) -> str:
-    head = ("| scenario | controller | success [95 % CI] | collision | off road | loss of control | "
+    head = ("| scenario | controller | success [95 % CI] | reached goal | stood still, way clear | "
+            "collision | off road | loss of control | "
             "stopped before 1st obstacle | brake share >= 5 % | median speed at 1st obstacle [km/h] | "
             "faster than initial at 1st obstacle | min clearance min / median [m] | "
             "peak sideslip max / median [deg] | median ESS after reveal | solve mean / worst p99 [ms] |")
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 16]
     for scen, ctl in _groups(rows):
         a = _row([r for r in rows if r["scenario"] == scen and controller_label(r) == ctl])
         lo, hi = a["interval"]
         n = a["n"]
         lines.append(
-            f"| {scen} | {ctl} | {a['success']}/{n} [{lo:.2f}, {hi:.2f}] | {a['collision']} "
+            f"| {scen} | {ctl} | {a['success']}/{n} [{lo:.2f}, {hi:.2f}] | {a['goal']}/{n} "
+            f"| {a['still_clear']}/{n} | {a['collision']} "
             f"| {a['off_road']} "
             f"| {a['loss_of_control']} | {a['stopped_before_first_obstacle']}/{n} | {a['brake_weighed']}/{n} "
             f"| {a['speed_kmh']:.0f} | {a['faster']}/{n} | {a['clear_min']:.2f} / {a['clear_median']:.2f} "

@@ -35,7 +35,7 @@ from model.vehicle import NX, Input, State
 from scenarios.actuation import DEFAULT_ACTUATION, Actuation
 from scenarios.catalog import Scenario
 from scenarios.faults import NOISE_STD, Faults
-from scenarios.metrics import StopDetector, clearance_m
+from scenarios.metrics import StopDetector, clearance_m, path_blocked
 from scenarios.metrics import off_road as is_off_road
 from scenarios.plant_params import PlantParams
 from scenarios.prediction_params import prediction_vehicle
@@ -291,10 +291,15 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
             break
         speed = math.hypot(st.vx_mps, st.vy_mps)
         if stop.update(st.t_s, speed):
-            end_reason = "stopped"
-            events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
-                                                           < first_obstacle_s)
-            break
+            # a stop ends the run (a success) only before an obstacle that blocks the way; standing still
+            # with the way clear is no solution, so the run goes on (to the goal, or to a timeout)
+            if path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, world.obstacles, path, theta,
+                            scenario.goal_s_m, body):
+                end_reason = "stopped"
+                events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
+                                                               < first_obstacle_s)
+                break
+            events.setdefault("stopped_clear_s", st.t_s)
         if progress and (k + 1) % 20 == 0:
             progress(f"  t = {st.t_s:4.1f} s  v = {speed * 3.6:5.1f} km/h  mode = {plan.selected:8s} "
                      f"solve = {np.mean(solve_ms[-20:]):6.2f} ms")
@@ -365,6 +370,9 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
         "initial_speed_mps": float(scenario.speed_mps),
         "final_speed_mps": float(math.hypot(st.vx_mps, st.vy_mps)), "stopped": end == "stopped",
         "stopped_before_first_obstacle": bool(events.get("stopped_before_first_obstacle", False)),
+        # when the car first stood still with the way ahead clear (metrics.path_blocked), which does not end
+        # the run; None if it never did
+        "stopped_clear_s": events.get("stopped_clear_s"),
         "speed_at_first_obstacle_mps": events.get("speed_at_first_obstacle_mps"),
         "sim_time_s": float(st.t_s),
         "solve_ms": {"mean": float(solve_arr.mean()), "p50": float(np.percentile(solve_arr, 50)),

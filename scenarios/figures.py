@@ -8,7 +8,7 @@ import numpy as np
 
 from mmppi.modes import MODES
 from scenarios.catalog import Scenario
-from scenarios.closed_loop import RunResult
+from scenarios.closed_loop import SIDESLIP_MIN_SPEED_MPS, RunResult
 
 MODE_COLOURS = {"prior": "tab:blue", "brake": "tab:red", "accel": "tab:green", "evasive": "tab:orange",
                 "fallback": "k"}
@@ -104,8 +104,15 @@ def plot_timeseries(results: list[RunResult], path: Path) -> Path:
     for res in results:
         tr, name = res.trace, res.summary["controller"]
         colour = CONTROLLER_COLOURS.get(name)
+        # sideslip atan2(vy, vx) is noise near standstill (+-180 deg at rest): drawn above the summary's
+        # speed floor only, as the summary counts it
+        moving = np.hypot(tr["vx_mps"], tr["vy_mps"]) > SIDESLIP_MIN_SPEED_MPS
         for ax, (key, scale, label) in zip(axes.ravel(), panels, strict=False):
-            ax.plot(tr["t_s"], tr[key] * scale, color=colour, label=name)
+            values = tr[key] * scale
+            if key == "sideslip_rad":
+                values = np.where(moving, values, np.nan)
+                label = f"sideslip [deg] (above {SIDESLIP_MIN_SPEED_MPS:g} m/s)"
+            ax.plot(tr["t_s"], values, color=colour, label=name)
             ax.set_ylabel(label)
         ax_ess.plot(tr["t_s"], tr["ess"], color=colour, label=name)
         if "reveal_s" in res.events:

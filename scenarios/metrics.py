@@ -5,6 +5,8 @@
   *true* shapes; < 0 is a collision.
 * `off_road`: a corner of the true ego body (`VehicleParams.body_corners_m`) beyond a road edge.
 * `StopDetector`: stopped once the speed stays below `STOP_SPEED_MPS` for `STOP_HOLD_S`.
+* `path_blocked`: whether an obstacle stands in the ego's lane ahead, i.e. whether a stop is a stop *before
+  an obstacle* (a success) or a stop with the way clear (the run goes on; docs/closed_loop.md).
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ from model.path import ReferencePath
 from scenarios.world import Obstacle, body_corners_world, point_polygon_distance
 
 STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
+#: lateral room [m] on each side of the ego body that `path_blocked` still counts as blocked: a gap
+#: narrower than this beside an obstacle is no way through
+BLOCK_MARGIN_M = 0.5
 
 
 def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.ndarray, float]:
@@ -59,3 +64,36 @@ class StopDetector:
         else:
             self.since_s = None
         return self.stopped
+
+
+def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
+                 path: ReferencePath, s_guess_m: float, goal_s_m: float, veh: VehicleParams,
+                 margin_m: float = BLOCK_MARGIN_M) -> bool:
+    """Whether an obstacle, where it is at time t, blocks the way straight ahead along the path.
+
+    The way is the corridor that follows the path at the ego's current lateral offset, from the ego body's
+    rear (an obstacle beside the car counts) to the goal, as wide as the body plus `margin_m` on each side.
+    An obstacle blocks it when its true shape's extent in path coordinates (arc length, lateral offset)
+    overlaps the corridor.
+    """
+    corners = body_corners_world(x, y, psi, veh)
+    s_ego = path.project(x, y, s_guess_m)
+    ego_s = [path.project(cx, cy, s_ego) for cx, cy in corners]
+    ego_d = [path.lateral_offset(cx, cy, si) for (cx, cy), si in zip(corners, ego_s, strict=True)]
+    lo, hi = min(ego_d) - margin_m, max(ego_d) + margin_m
+    for ob in obstacles:
+        poly = ob.polygon(t_s)
+        ob_s = [_arc_length(path, px, py, s_ego, math.hypot(px - x, py - y)) for px, py in poly]
+        if max(ob_s) < min(ego_s) or min(ob_s) > goal_s_m:
+            continue
+        ob_d = [path.lateral_offset(px, py, si) for (px, py), si in zip(poly, ob_s, strict=True)]
+        if max(ob_d) >= lo and min(ob_d) <= hi:
+            return True
+    return False
+
+
+def _arc_length(path: ReferencePath, x: float, y: float, s_ego_m: float, distance_m: float) -> float:
+    """Arc length of the path point closest to (x, y), which lies `distance_m` from the ego (at s_ego_m):
+    it is within s_ego +- (distance + 10 m) on any path that does not fold back; a second search refines."""
+    coarse = path.project(x, y, s_ego_m, window_m=distance_m + 10.0)
+    return path.project(x, y, coarse, window_m=2.0)

@@ -8,7 +8,7 @@ import pytest
 from model import ReferencePath, VehicleParams
 from scenarios import catalog
 from scenarios.closed_loop import run_closed_loop
-from scenarios.metrics import STOP_HOLD_S, StopDetector, clearance_m, off_road
+from scenarios.metrics import BLOCK_MARGIN_M, STOP_HOLD_S, StopDetector, clearance_m, off_road, path_blocked
 from scenarios.world import Obstacle
 
 VEH = VehicleParams()
@@ -42,6 +42,28 @@ def test_stop_detector_on_a_crafted_trace():
     speed = np.where(t < 1.0, 5.0, np.where(t < 1.2, 0.05, np.where(t < 1.5, 0.3, 0.0)))
     stopped_at = next(ti for ti, v in zip(t, speed, strict=True) if det.update(ti, v))
     assert stopped_at == pytest.approx(1.5 + STOP_HOLD_S, abs=0.051)  # the short dip did not count
+
+
+def test_path_blocked_only_by_an_obstacle_in_the_corridor_ahead():
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    box = Obstacle("B", 155.0, 3.5, length_m=1.4, width_m=1.4)  # the left lane, lateral extent 2.8-4.2 m
+
+    def blocked(x, y, t=0.0, obstacles=(box,), goal=175.0):
+        return path_blocked(x, y, 0.0, t, list(obstacles), path, x, goal, VEH)
+
+    assert blocked(146.0, 3.5)  # in its lane, before it
+    assert not blocked(146.0, 0.0)  # the other lane: the way ahead is clear
+    edge = 2.8 - 0.5 * VEH.body_width_m - BLOCK_MARGIN_M  # ego centre offset where the margin just touches
+    assert blocked(146.0, edge + 0.01) and not blocked(146.0, edge - 0.01)
+    assert not blocked(160.0, 3.5)  # passed it
+    beside = 4.2 + 0.5 * VEH.body_width_m  # body side on the box's left side's offset, 1.4 m long box
+    assert blocked(155.0, beside + 0.3)  # beside it, 0.3 m gap (< the margin): counts
+    assert not blocked(155.0, beside + BLOCK_MARGIN_M + 0.05)
+    assert not blocked(146.0, 3.5, goal=150.0)  # beyond the goal
+    assert not blocked(146.0, 3.5, obstacles=())
+    crossing = Obstacle("c", 150.0, -6.0, vy_mps=4.0, start_s=0.0)  # crosses the lane around t = 1.5 s
+    assert not blocked(140.0, 0.0, t=0.0, obstacles=(crossing,))
+    assert blocked(140.0, 0.0, t=1.5, obstacles=(crossing,))
 
 
 def test_bad_scenario_file_names_file_field_and_value(tmp_path):

@@ -1,6 +1,8 @@
 """run_closed_loop with the user's own controller and plant instances (the Controller and Plant protocols),
 as the README's example does."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from mmppi.plan import Plan
@@ -40,3 +42,15 @@ def test_own_controller_and_plant():
     assert CountingPlant.steps == round(1000 * s["sim_time_s"])
     assert s["end"] == "stopped" and s["stopped_before_first_obstacle"] and s["success"]
     assert s["modes_selected"] == {"brake": len(res.selected)}
+    assert s["stopped_clear_s"] is None
+
+
+def test_a_stop_with_the_way_clear_is_no_success():
+    # the same brake-only car, but the only obstacle stands in the other lane: its stop blocks nothing,
+    # so the run goes on, the car stands still, and it ends at the scenario's duration, not as a success
+    low_mu = catalog.load("dlc-low-mu")
+    other_lane = tuple(replace(ob, y_m=3.5) for ob in low_mu.obstacles[:1])
+    scenario = replace(low_mu, obstacles=other_lane)
+    s = run_closed_loop(scenario, BrakeOnly()).summary
+    assert s["end"] == "timeout" and not s["success"] and not s["collision"], s
+    assert s["stopped_clear_s"] is not None and s["stopped_clear_s"] < s["sim_time_s"] - 1.0
