@@ -97,7 +97,8 @@ def plot_timeseries(results: list[RunResult], path: Path) -> Path:
     fig, axes = plt.subplots(4, 2, figsize=(12, 10.5), sharex=True)
     panels = [("vx_mps", 3.6, "speed [km/h]"), ("steer_rad", np.degrees(1.0), "road-wheel steer [deg]"),
               ("ax_mps2", 1.0, "a_x [m/s^2]"), ("sideslip_rad", np.degrees(1.0), "sideslip [deg]"),
-              ("r_radps", 1.0, "yaw rate [rad/s]"), ("friction_use", 1.0, "max tyre friction use [-]")]
+              ("r_radps", 1.0, "yaw rate [rad/s]"),
+              ("friction_use", 1.0, "max tyre friction use [-] (1 = mu F_z)")]
     ax_share, ax_ess = axes[3]
     styles = ("-", "--", ":", "-.")
     multimodal = [r for r in results if r.summary["controller"].startswith("mmppi")]
@@ -130,6 +131,9 @@ def plot_timeseries(results: list[RunResult], path: Path) -> Path:
     # a log axis with no positive value raises at layout time (the NLP MPC has no samples: all NaN)
     ax_ess.set(ylabel="effective sample size", yscale="log" if np.any(ess > 0) else "linear")
     axes[2, 1].axhline(1.0, color="k", ls="--", lw=0.8)
+    # the plant's combined Magic Formula exceeds the friction circle by up to ~10 % (docs/plant.md)
+    axes[2, 1].text(0.01, 0.02, "plant MF may exceed 1 by ~10 % (docs/plant.md)",
+                    transform=axes[2, 1].transAxes, fontsize=7, color="0.3")
     axes[0, 0].legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
