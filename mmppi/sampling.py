@@ -96,6 +96,10 @@ class _Sampler:
 
             self.xp = cp
             self.sigma = cp.asarray(self.sigma)
+        elif backend == "c":
+            # build (or load from the cache) the kernels now, so that a cold build cache costs the
+            # constructor and never the first control step's solve time
+            _c_library(dtype)
 
     def empty(self, samples: int) -> Any:
         return self.xp.empty((self.horizon, self.nu, samples), dtype=self.dtype)

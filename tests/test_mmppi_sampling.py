@@ -74,3 +74,15 @@ def test_sampler_errors():
         s.sample([65])
     with pytest.raises(ValueError, match="shape"):
         s.sample([10], out=np.zeros((10, 2, 11), np.float32))
+
+
+def test_the_c_kernels_are_built_by_the_constructor_not_the_first_sample():
+    # a cold build cache (a fresh machine) must cost the constructor, not the first control step's solve
+    from mmppi import sampling
+
+    sampling._c_library.cache_clear()
+    GaussianSampler(50, np.array([0.5, 2.0]), backend="c")
+    assert sampling._c_library.cache_info().currsize == 1
+    sampling._c_library.cache_clear()
+    SobolSampler(50, np.array([0.5, 2.0]), max_block=64, backend="c")
+    assert sampling._c_library.cache_info().currsize == 1
