@@ -158,6 +158,12 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
         ax.plot(res.trace["x_m"], res.trace["y_m"], color=CONTROLLER_COLOURS.get(s["controller"]), lw=2,
                 label=label)
     ax.set(xlabel="X [m]", ylabel="Y [m]", title=scenario.name)
+    # the paths plus 6 m on each side: occluders (buildings tens of metres off the road) would otherwise
+    # set the scale and squash the road and the paths into a sliver; the axis only ever shrinks
+    y_lo = min(float(r.trace["y_m"].min()) for r in results) - 6.0
+    y_hi = max(float(r.trace["y_m"].max()) for r in results) + 6.0
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(max(lo, y_lo), min(hi, y_hi))
     ax.legend(fontsize=8, loc="upper left")
     mm = [r for r in results if r.summary["controller"] == "mmppi"]
     ax2 = fig.add_subplot(2, 1, 2)
