@@ -50,17 +50,24 @@ def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> Non
         ax.add_patch(mp.Circle(c, ob.radius_m, fill=False, ls=":", color="k", lw=0.8, zorder=3))
 
 
-def snapshot_steps(result: RunResult) -> list[int]:
-    """Just after the reveal (the modes have seen the obstacles), half-way to the end, the end."""
+def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[int]:
+    """Just after the reveal (the modes have seen the obstacles), the closest approach to an obstacle after
+    it (centre to centre; half-way to the end without obstacles or `scenario`), the end."""
     n = len(result.plans_xy)
     first = min(result.reveal_step + 1, n - 1) if result.reveal_step is not None else 0
-    return sorted({first, (first + n - 1) // 2, n - 1})
+    middle = (first + n - 1) // 2
+    if scenario is not None and scenario.obstacles and first < n - 1:
+        tr = result.trace
+        gap = [min(float(np.hypot(*(np.array([tr["x_m"][k], tr["y_m"][k]]) - ob.centre(float(tr["t_s"][k])))))
+                   for ob in scenario.obstacles) for k in range(first, n)]
+        middle = first + int(np.argmin(gap))
+    return sorted({first, middle, n - 1})
 
 
 def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
-    """Reveal / middle / end: road, obstacles, executed path, plan and sampled rollouts by mode."""
+    """Reveal / closest approach / end: road, obstacles, executed path, plan and sampled rollouts by mode."""
     plt = _plt()
-    steps = snapshot_steps(result)
+    steps = snapshot_steps(result, scenario)
     tr = result.trace
     fig, axes = plt.subplots(len(steps), 1, figsize=(12, 2.6 * len(steps)), squeeze=False)
     x_all = np.concatenate([tr["x_m"], result.plans_xy[:, :, 0].ravel()])
@@ -80,8 +87,13 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
         y_mid = 0.5 * (scenario.path.left_edge_m + scenario.path.right_edge_m)
         ax.set_ylim(y_mid - 9.0, y_mid + 9.0)
         ax.set_ylabel("Y [m]")
-    handles = [plt.Line2D([], [], color=c, lw=2) for c in MODE_COLOURS.values()]
-    axes[0, 0].legend(handles, list(MODE_COLOURS), loc="upper left", fontsize=7, ncol=5, title="rollouts")
+    # the rollouts' modes that occur in the drawn steps, then the executed path and the plan
+    drawn = sorted({int(m) for k in steps for m in result.rollout_modes[k]})
+    names = [MODES[m] for m in drawn]
+    handles = [plt.Line2D([], [], color=MODE_COLOURS[n], lw=2) for n in names]
+    handles += [plt.Line2D([], [], color="k", lw=1.8), plt.Line2D([], [], color="m", lw=2.0)]
+    axes[0, 0].legend(handles, [f"rollouts: {n}" for n in names] + ["executed", "plan"], loc="upper left",
+                      fontsize=7, ncol=len(handles))
     axes[-1, 0].set_xlabel("X [m]")
     s = result.summary
     fig.suptitle(f"{s['scenario']} - {s['controller']}: {'success' if s['success'] else 'FAIL'} "
