@@ -73,6 +73,16 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
     for m in MODES:
         ax_w.plot(t, tr[f"w_{m}"], color=MODE_COLOURS[m], alpha=0.2)
     ax_w.set(xlabel="t [s]", ylabel="mode share", xlim=(t[0], t[-1]), ylim=(-0.05, 1.05))
+    ax.set(xlabel="X [m]", ylabel="Y [m]")
+    legend = [plt.Line2D([], [], color=MODE_COLOURS[m], lw=2) for m in MODES]
+    legend += [plt.Line2D([], [], color="k", lw=1.5), plt.Line2D([], [], color="m", lw=2.0)]
+    ax.legend(legend, [f"rollouts: {m}" for m in MODES] + ["executed", "plan"], loc="upper left", fontsize=7,
+              ncol=6)
+    ax_w.legend([plt.Line2D([], [], color=MODE_COLOURS[m], lw=2) for m in MODES], list(MODES), fontsize=7,
+                ncol=4, loc="upper right")
+    # one frame per `every` control steps, shown for 1 / fps s: the playback speed against real time
+    step_s = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    fig.suptitle(f"playback {fps * every * step_s:.2g}x real time", fontsize=8, x=0.98, ha="right")
     dynamic: list[Any] = []
 
     def draw(k: int) -> list[Any]:
