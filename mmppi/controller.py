@@ -50,6 +50,7 @@ from mmppi.modes import (
     MODES,
     ModeActivation,
     acceleration_limit_mps2,
+    blocks_path,
     braking_limit_mps2,
     longitudinal_mode,
     most_critical,
@@ -90,6 +91,13 @@ def default_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
     }
 
 
+def brake_plain_weights(nominal: CostWeights) -> CostWeights:
+    """The brake mode's cost while no obstacle blocks the reference path (`brake_relief = "blocking"`): the
+    nominal weights without the jerk term only. Maximum braking is still explored, but stopping costs what
+    it costs the prior, so the brake mode wins only where slowing down is the cheapest plan anyway."""
+    return nominal.replace(jerk=0.0)
+
+
 def safety_weights(nominal: CostWeights) -> CostWeights:
     """The nominal weights of `SAFETY_TERMS`, every other term zero (the guard's cost)."""
     return nominal.replace(**{name: 0.0 for name in nominal.field_names() if name not in SAFETY_TERMS})
@@ -114,6 +122,7 @@ class _SamplingController:
         if set(self.mode_weights) != set(MODES):
             raise ValueError(f"mode_weights needs exactly the modes {MODES}, got {sorted(self.mode_weights)}")
         self.p_safety_weights = safety_weights(self.task.weights)
+        self.brake_plain = brake_plain_weights(self.task.weights)
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
                                                  s.n_path_segments, s.threads, s.cuda_fast_math,
                                                  s.cuda_rollout == "split")
@@ -146,6 +155,9 @@ class _SamplingController:
         self.u_last = np.zeros((T, NU)) if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
         self._shift = True
         self.activation.reset()
+        self._brake_relief = True  # the brake row holds mode_weights["brake"], as the workspace starts
+        if getattr(self, "ws", None) is not None:
+            self.ws.set_mode_weights("brake", self.mode_weights["brake"].values())
 
     def prior(self) -> np.ndarray:
         """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration)."""
@@ -206,7 +218,7 @@ class _SamplingController:
     def _finish(self, u_plan: np.ndarray, x_plan: np.ndarray, cost: float, modes: tuple[ModeResult, ...],
                 selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray, timings: dict[str, float],
                 t0: float, encounter: Any = None, lam: float = float("nan"), ess: float = float("nan"),
-                guard: str = "") -> Plan:
+                guard: str = "", brake_relief: bool = False) -> Plan:
         rate = self.task.rate_limits
         u_plan = np.clip(u_plan, -rate, rate)  # host copy: no device sync
         reason = encounter.reason if encounter is not None and encounter.critical else ""
@@ -217,7 +229,7 @@ class _SamplingController:
                     critical_obstacle=None if encounter is None else encounter.index,
                     tcpa_s=math.inf if encounter is None else encounter.tcpa_s,
                     modes_active_reason=reason,
-                    temperature=lam, ess=ess, guard=guard)
+                    temperature=lam, ess=ess, guard=guard, brake_relief=brake_relief)
 
 
 class MPPI(_SamplingController):
@@ -294,6 +306,7 @@ class MultiModalMPPI(_SamplingController):
         p, obs = self.task.params(x, obstacles, path, v_ref_mps)
         encounter = self.activation.update(x, obs, self.vehicle, self.limits)
         means = self.mode_means(x, obs, encounter, path)
+        relief = "brake" in means and self._set_brake_relief(x, obs, path)
         names = [m for m in MODES if m in means]
         counts_all = s.mode_counts(tuple(m in means for m in MODES))
         counts = [counts_all[MODES.index(m)] for m in names]
@@ -336,7 +349,19 @@ class MultiModalMPPI(_SamplingController):
         ess = overall_ess(shares, [st.ess for st in ok]) if s.combination == "paper" else float("nan")
         selected = ok[int(np.argmax(shares))].name
         return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
-                            t0, encounter, lam, ess, guard)
+                            t0, encounter, lam, ess, guard, brake_relief=relief)
+
+    def _set_brake_relief(self, x: np.ndarray, obs: np.ndarray, path: ReferencePath | None) -> bool:
+        """Score the brake mode with its relief variant (`mode_weights["brake"]`) when stopping is its
+        purpose -- `brake_relief = "always"`, or an obstacle blocks the reference path (`blocks_path`) --
+        else with `brake_plain_weights`; returns whether the relief applies."""
+        relief = (self.settings.brake_relief == "always"
+                  or bool(blocks_path(x, obs, path or self.path, self.vehicle).any()))
+        if relief != self._brake_relief:
+            weights = self.mode_weights["brake"] if relief else self.brake_plain
+            self.ws.set_mode_weights("brake", weights.values())
+            self._brake_relief = relief
+        return relief
 
     def _guard(self, ev: Any, ok: list[ModeStats]) -> tuple[np.ndarray, np.ndarray, float, str]:
         """The combination sum_m a_m ubar_m unless it is less safe than the safest mode mean by more than

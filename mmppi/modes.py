@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -260,3 +261,35 @@ def longitudinal_mode(x: np.ndarray, target_mps2: float, steps: int, dt_s: float
     u = np.zeros((steps, NU))
     u[:, Input.JERK] = jerk_to(x[State.AX], target_mps2, steps, dt_s, lim.max_jerk_mps3)
     return u
+
+
+#: Extra lateral clearance [m] on each side of the body within which an obstacle blocks the path.
+BLOCK_MARGIN_M = 0.5
+
+
+def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehicleParams,
+                margin_m: float = BLOCK_MARGIN_M) -> np.ndarray:
+    """(n,) bool: the obstacle, where it is at its closest approach (constant velocity, now if receding or
+    at rest relative to the ego), lies on the reference path ahead of the ego's rear: its centre within
+    half the body width + its radius + `margin_m` of the path's centre line.
+
+    This decides whether stopping is the *purpose* of the brake mode (`brake_relief`): the path is where
+    the nominal cost steers the car, so an obstacle beside it (the other lane of a double lane change) does
+    not need a stop even while it is on a collision course with the car's current heading.
+    """
+    obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+    if len(obs) == 0:
+        return np.zeros(0, dtype=bool)
+    t, _ = tcpa_dcpa(x, obs)
+    where = obs[:, 0:2] + obs[:, 2:4] * t[:, None]
+    s_ego = path.project(x[State.X], x[State.Y], x[State.THETA])
+    rear_s = s_ego - 0.5 * veh.body_length_m
+    out = np.zeros(len(obs), dtype=bool)
+    for i, (px, py) in enumerate(where):
+        gap_m = math.hypot(px - x[State.X], py - x[State.Y])
+        s = path.project(px, py, s_ego, window_m=gap_m + 10.0)  # coarse, then fine (paths do not fold back)
+        s = path.project(px, py, s, window_m=2.0)
+        if s < rear_s:
+            continue
+        out[i] = abs(path.lateral_offset(px, py, s)) < 0.5 * veh.body_width_m + obs[i, 4] + margin_m
+    return out

@@ -145,6 +145,12 @@ class RolloutWorkspace:
         rows[:, self._w] = np.asarray(weight_vectors, dtype=float)
         return self.xp.asarray(rows)
 
+    def set_mode_weights(self, name: str, weights: np.ndarray) -> None:
+        """Replace mode `name`'s cost variant (its row's weight block) from the next evaluation on; on the GPU
+        a small upload, so call it only when the variant changes."""
+        row = np.asarray(weights, dtype=self.dtype)
+        self.p_rows[self.modes.index(name), self._w] = row if self.xp is np else self.xp.asarray(row)
+
     # --- per step -------------------------------------------------------------------------------------
     def load(self, x: np.ndarray, p: np.ndarray, means: dict[str, np.ndarray]) -> None:
         """Stage this step's state (nx,), nominal parameter vector (np,) and the active modes' means
