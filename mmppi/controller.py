@@ -4,7 +4,8 @@ One control step of `MultiModalMPPI.step` is a pipeline of short calls:
 
 1. prepare: the model's parameter vector `p` with the most critical perceived obstacles (`ControllerTask`);
    mode activation: an encounter starts at TCPA < 2 s and latches until it is over (`mmppi.modes`);
-2. mode means (T x nu): prior = the previous combined plan shifted; during an encounter also brake /
+2. mode means (T x nu): prior = the previous combined plan shifted (at standstill with the way clear, its
+   jerk releases a held braking demand: `prior`); during an encounter also brake /
    accel = jerk-limited ramps to the friction-limited extremes and evasive = the analytical swerve, all
    recomputed every step;
 3. sample: Sobol perturbations for every active mode's block (the first sample of each block is its
@@ -48,10 +49,12 @@ from mmppi.evaluator import rollout_evaluator
 from mmppi.evasive import evasive_mode
 from mmppi.modes import (
     MODES,
+    STOP_SPEED_MPS,
     ModeActivation,
     acceleration_limit_mps2,
     blocks_path,
     braking_limit_mps2,
+    jerk_to,
     longitudinal_mode,
     most_critical,
     shifted,
@@ -64,7 +67,7 @@ from mmppi.weights import TemperatureRule, overall_ess
 from mmppi.workspace import RolloutWorkspace, to_host
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
-from model.vehicle import NU, NX, Input
+from model.vehicle import NU, NX, Input, State
 
 #: Cost terms the guard judges a combined plan by (identical in every mode's cost variant).
 SAFETY_TERMS = ("obstacle", "road_edge", "friction_limit", "sideslip_limit", "yaw_rate_limit")
@@ -159,9 +162,27 @@ class _SamplingController:
         if getattr(self, "ws", None) is not None:
             self.ws.set_mode_weights("brake", self.mode_weights["brake"].values())
 
-    def prior(self) -> np.ndarray:
-        """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration)."""
-        return shifted(self.u_last) if self._shift else self.u_last.copy()
+    def prior(self, x: np.ndarray | None = None, obstacles: np.ndarray | None = None,
+              path: ReferencePath | None = None) -> np.ndarray:
+        """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration).
+
+        Drive-off: with the state x given, at standstill (speed below `STOP_SPEED_MPS`) with a braking
+        demand (a_x < 0) and no obstacle on the path ahead (`blocks_path`), its jerk releases the brake to
+        a_x = 0 at the jerk limit. At rest the brakes fade out of the prediction, so every sample around a
+        held braking demand predicts the same standstill: the cost is flat in the jerk and the car never
+        drove off again after a stop with the way clear (a_x rose from -8.4 to -5.9 m/s^2 in 3 s).
+        """
+        u = shifted(self.u_last) if self._shift else self.u_last.copy()
+        if x is not None and self._standstill_with_brake(x):
+            obs = np.zeros((0, 5)) if obstacles is None else obstacles
+            if not blocks_path(x, obs, path or self.path, self.vehicle).any():
+                u[:, Input.JERK] = jerk_to(x[State.AX], 0.0, len(u), self.settings.dt_s,
+                                           self.limits.max_jerk_mps3)
+        return u
+
+    @staticmethod
+    def _standstill_with_brake(x: np.ndarray) -> bool:
+        return math.hypot(x[State.VX], x[State.VY]) < STOP_SPEED_MPS and x[State.AX] < 0
 
     def _fallback(self, x: np.ndarray, why: str, t0: float) -> Plan:
         """Maximum braking with the steering held, flagged; the next prior is that braking sequence."""
@@ -248,7 +269,7 @@ class MPPI(_SamplingController):
         p, obs = self.task.params(x, obstacles, path, v_ref_mps)
         encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
         counts = [s.samples]
-        self.ws.load(x, p, {"prior": self.prior()})
+        self.ws.load(x, p, {"prior": self.prior(x, obs, path)})
         ev = self.ws.evaluate(["prior"], counts, self.zero_noise, self.temperature_rule, timings)
         if not ev.ok:
             return self._fallback(x, "every rollout cost is non-finite", t0)
@@ -288,7 +309,7 @@ class MultiModalMPPI(_SamplingController):
                    path: ReferencePath | None = None) -> dict[str, np.ndarray]:
         """Mean sequence (T, nu) of every active mode (a mode with sample share 0 is never active)."""
         s, veh, lim = self.settings, self.vehicle, self.limits
-        means = {"prior": self.prior()}
+        means = {"prior": self.prior(x, obstacles, path)}
         if encounter is not None and encounter.critical:
             share = dict(zip(MODES, s.mode_split, strict=True))
             if share["brake"] > 0:
