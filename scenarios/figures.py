@@ -12,7 +12,8 @@ from scenarios.closed_loop import SIDESLIP_MIN_SPEED_MPS, RunResult
 
 MODE_COLOURS = {"prior": "tab:blue", "brake": "tab:red", "accel": "tab:green", "evasive": "tab:orange",
                 "fallback": "k"}
-CONTROLLER_COLOURS = {"mmppi": "tab:blue", "mppi": "tab:red", "nlp": "tab:purple", "mppi-zero": "tab:pink",
+# controllers in colours no mode uses, so that a path and a mode share of one figure never look alike
+CONTROLLER_COLOURS = {"mmppi": "tab:purple", "mppi": "tab:brown", "nlp": "tab:olive", "mppi-zero": "tab:pink",
                       "mmppi-reroll": "tab:cyan"}
 
 
