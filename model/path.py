@@ -91,11 +91,7 @@ class ReferencePath:
     def _point_scalar(self, s: float) -> tuple[float, float, float]:
         starts = self.segments[:, 0].tolist()
         i = min(max(bisect.bisect_right(starts, s) - 1, 0), len(starts) - 1)
-        s0, x0, y0, p0, k = self.segments[i].tolist()
-        ds = s - s0
-        half = 0.5 * k * ds
-        chord = ds * (math.sin(half) / half if half != 0.0 else 1.0)  # ds sinc(half / pi)
-        return x0 + chord * math.cos(p0 + half), y0 + chord * math.sin(p0 + half), p0 + k * ds
+        return _on_segment(*self.segments[i].tolist(), s)
 
     def project(self, x_m: float, y_m: float, s_guess_m: float, window_m: float = 30.0) -> float:
         """Arc length of the path point closest to (x, y), searched within s_guess +- window [m]."""
@@ -105,6 +101,34 @@ class ReferencePath:
         fine = np.linspace(s[max(i - 1, 0)], s[min(i + 1, len(s) - 1)], 101)
         px, py, _ = self.point(fine)
         return float(fine[int(np.argmin((px - x_m) ** 2 + (py - y_m) ** 2))])
+
+    def nearest_s(self, x_m: float, y_m: float, s_lo_m: float, s_hi_m: float) -> float:
+        """Arc length in [s_lo, s_hi] of the path point closest to (x, y), in closed form per segment (the
+        exact minimiser on each line or arc piece, or an end of the piece's part in the interval); the first
+        segment extends before its start and the last beyond its end, as everywhere. A cheap, exact
+        alternative to `project` for callers that know the interval (every control step)."""
+        seg, starts = self.segments, self.segments[:, 0]
+        best_s, best_d2 = float(s_lo_m), math.inf
+        for i, (s0, x0, y0, p0, k) in enumerate(seg.tolist()):
+            lo = s_lo_m if i == 0 else max(s_lo_m, s0)
+            hi = s_hi_m if i == len(seg) - 1 else min(s_hi_m, float(starts[i + 1]))
+            if lo > hi:
+                continue
+            if k == 0.0:
+                cands = [min(max(s0 + (x_m - x0) * math.cos(p0) + (y_m - y0) * math.sin(p0), lo), hi)]
+            else:
+                cx, cy = x0 - math.sin(p0) / k, y0 + math.cos(p0) / k  # centre of the arc
+                tangent = math.atan2(y_m - cy, x_m - cx) + math.copysign(0.5 * math.pi, k)
+                period = 2.0 * math.pi / abs(k)
+                ds = (tangent - p0) / k  # one arc length with the point's tangent angle; others +- periods
+                ds_in = (lo - s0) + (ds - (lo - s0)) % period
+                cands = [lo, hi] + ([s0 + ds_in] if s0 + ds_in <= hi else [])
+            for c in cands:
+                px, py, _ = _on_segment(s0, x0, y0, p0, k, c)
+                d2 = (px - x_m) ** 2 + (py - y_m) ** 2
+                if d2 < best_d2:
+                    best_s, best_d2 = c, d2
+        return best_s
 
     def lateral_offset(self, x_m: float, y_m: float, s_m: float) -> float:
         """Signed lateral offset (left positive) of (x, y) from the path point at s [m]."""
@@ -126,6 +150,14 @@ class ReferencePath:
         out[:n] = self.segments
         out[n:, 0] = UNUSED_SEGMENT_S_M + np.arange(n_slots - n)
         return out
+
+
+def _on_segment(s0: float, x0: float, y0: float, p0: float, k: float, s: float) -> tuple[float, float, float]:
+    """(x, y, phi) at arc length s on the segment row `[s0, x0, y0, p0, k]` (extended beyond its ends)."""
+    ds = s - s0
+    half = 0.5 * k * ds
+    chord = ds * (math.sin(half) / half if half != 0.0 else 1.0)  # ds sinc(half / pi)
+    return x0 + chord * math.cos(p0 + half), y0 + chord * math.sin(p0 + half), p0 + k * ds
 
 
 def _arc_end(x: float, y: float, psi: float, kappa: float, length: float) -> tuple[float, float, float]:

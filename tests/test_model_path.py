@@ -64,3 +64,22 @@ def test_scalar_point_equals_the_vectorised_one():
         assert all(isinstance(v, float) for v in scalar)
         vector = [float(np.asarray(v).ravel()[0]) for v in path.point(np.array([s]))]
         assert np.allclose(scalar, vector, rtol=0, atol=1e-12), (s, scalar, vector)
+
+
+def test_nearest_s_is_the_exact_closest_point_and_never_worse_than_the_grid_search():
+    rng = np.random.default_rng(0)
+    pieces = [(40, 0), (60, 1 / 50), (30, 0), (80, -1 / 30)]
+    paths = [ReferencePath.straight(), ReferencePath.from_pieces(pieces)]
+    for path in paths:
+        for _ in range(300):
+            s, d = rng.uniform(-10, 220), rng.uniform(-6, 6)
+            px, py, phi = path.point(s)
+            x, y = px - d * math.sin(phi), py + d * math.cos(phi)  # d to the left of the point at s
+            near = path.nearest_s(x, y, s - 30, s + 30)
+            grid = path.project(x, y, s, 30.0)
+            assert math.dist(path.point(near)[:2], (x, y)) <= math.dist(path.point(grid)[:2], (x, y)) + 1e-9
+            assert near == pytest.approx(s, abs=1e-6)  # |d| < 6 m is inside every arc's radius here
+    arc = ReferencePath.from_pieces([(100, 1 / 20)])  # a circle of radius 20 about (0, 20), and more
+    assert arc.nearest_s(0.0, 50.0, 0.0, 100.0) == pytest.approx(20 * math.pi, abs=1e-9)  # its top, (0, 40)
+    assert arc.nearest_s(0.0, 50.0, 0.0, 40.0) == pytest.approx(40.0)  # the interval's end nearest to it
+    assert arc.nearest_s(0.0, 50.0, 70.0, 100.0) == pytest.approx(70.0)
