@@ -175,7 +175,8 @@ class _SamplingController:
         u = shifted(self.u_last) if self._shift else self.u_last.copy()
         if x is not None and self._standstill_with_brake(x):
             obs = np.zeros((0, 5)) if obstacles is None else obstacles
-            if not blocks_path(x, obs, path or self.path, self.vehicle).any():
+            horizon_s = self.settings.horizon * self.settings.dt_s
+            if not blocks_path(x, obs, path or self.path, self.vehicle, horizon_s=horizon_s).any():
                 u[:, Input.JERK] = jerk_to(x[State.AX], 0.0, len(u), self.settings.dt_s,
                                            self.limits.max_jerk_mps3)
         return u
@@ -377,7 +378,8 @@ class MultiModalMPPI(_SamplingController):
         purpose -- `brake_relief = "always"`, or an obstacle blocks the reference path (`blocks_path`) --
         else with `brake_plain_weights`; returns whether the relief applies."""
         relief = (self.settings.brake_relief == "always"
-                  or bool(blocks_path(x, obs, path or self.path, self.vehicle).any()))
+                  or bool(blocks_path(x, obs, path or self.path, self.vehicle,
+                                      horizon_s=self.settings.horizon * self.settings.dt_s).any()))
         if relief != self._brake_relief:
             weights = self.mode_weights["brake"] if relief else self.brake_plain
             self.ws.set_mode_weights("brake", weights.values())

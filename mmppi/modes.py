@@ -268,31 +268,32 @@ BLOCK_MARGIN_M = 0.5
 
 
 def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehicleParams,
-                margin_m: float = BLOCK_MARGIN_M) -> np.ndarray:
-    """(n,) bool: the obstacle, where it is at its closest approach (constant velocity, now if receding or
-    at rest relative to the ego), lies on the reference path ahead of the ego's rear: its centre within
-    half the body width + its radius + `margin_m` of the path's centre line. The ego's path position is
-    searched within theta +- 30 m (theta is the path position in the closed loop).
+                margin_m: float = BLOCK_MARGIN_M, horizon_s: float = 2.5) -> np.ndarray:
+    """(n,) bool: the obstacle lies on the reference path ahead of the ego's rear, now or at some time of
+    the horizon (constant velocity, checked every `horizon_s` / 10): its centre within half the body width
+    + its radius + `margin_m` of the path's centre line. The ego's path position is searched within
+    theta +- 30 m (theta is the path position in the closed loop).
 
     This decides whether stopping is the *purpose* of the brake mode (`brake_relief`): the path is where
     the nominal cost steers the car, so an obstacle beside it (the other lane of a double lane change) does
-    not need a stop even while it is on a collision course with the car's current heading.
+    not need a stop even while it is on a collision course with the car's current heading, and one that
+    crosses it ahead (a cyclist from the side) does.
     """
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     # plain floats: a handful of rows every control step, where numpy's per-call overhead dominates
     ex, ey, theta = float(x[State.X]), float(x[State.Y]), float(x[State.THETA])
-    evx, evy = ego_velocity(x).tolist()
     s_ego = path.nearest_s(ex, ey, theta - 30.0, theta + 30.0)
     rear_s = s_ego - 0.5 * veh.body_length_m
+    times = [horizon_s * i / 10 for i in range(11)]
+    half_width_m = 0.5 * veh.body_width_m + margin_m
     out = np.zeros(len(obs), dtype=bool)
     for i, (ox, oy, ovx, ovy, radius) in enumerate(obs.tolist()):
-        rvx, rvy = ovx - evx, ovy - evy
-        v2 = rvx * rvx + rvy * rvy
-        t = max(-((ox - ex) * rvx + (oy - ey) * rvy) / v2, 0.0) if v2 > REST_SPEED_MPS**2 else 0.0
-        px, py = ox + ovx * t, oy + ovy * t  # where it is at the closest approach
-        reach_m = math.hypot(px - ex, py - ey) + 10.0  # on a path that does not fold back
-        s = path.nearest_s(px, py, s_ego - reach_m, s_ego + reach_m)
-        if s < rear_s:
-            continue
-        out[i] = abs(path.lateral_offset(px, py, s)) < 0.5 * veh.body_width_m + radius + margin_m
+        moving = ovx * ovx + ovy * ovy > REST_SPEED_MPS**2
+        for t in times if moving else times[:1]:
+            px, py = ox + ovx * t, oy + ovy * t
+            reach_m = math.hypot(px - ex, py - ey) + 10.0  # on a path that does not fold back
+            s = path.nearest_s(px, py, s_ego - reach_m, s_ego + reach_m)
+            if s >= rear_s and abs(path.lateral_offset(px, py, s)) < half_width_m + radius:
+                out[i] = True
+                break
     return out

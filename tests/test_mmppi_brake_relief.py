@@ -33,8 +33,11 @@ def test_blocks_path_on_a_straight_road():
         [-10.0, 0.0, 0.0, 0.0, 0.99],  # behind the car
         [30.0, -12.0, 0.0, 7.0, 0.5],  # crossing: 12 m to the right now, on the path at its closest approach
         [30.0, -12.0, 0.0, -7.0, 0.5],  # the same, moving away from the road
+        [30.0, -14.0, 0.0, 6.0, 0.5],  # crossing 2.3 s from now, within the 2.5 s horizon (not at its CPA)
+        [30.0, -20.0, 0.0, 6.0, 0.5],  # crossing 3.3 s from now, after the horizon
     ])
-    assert blocks_path(ego(17.5), rows, path, veh).tolist() == [True, False, True, False, True, False]
+    assert blocks_path(ego(17.5), rows, path, veh).tolist() == [True, False, True, False, True, False, True,
+                                                                 False]
     assert blocks_path(ego(17.5), np.zeros((0, 5)), path, veh).shape == (0,)
 
 
