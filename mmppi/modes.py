@@ -270,8 +270,9 @@ BLOCK_MARGIN_M = 0.5
 def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehicleParams,
                 margin_m: float = BLOCK_MARGIN_M, horizon_s: float = 2.5) -> np.ndarray:
     """(n,) bool: the obstacle lies on the reference path ahead of the ego's rear, now or at some time of
-    the horizon (constant velocity, checked every `horizon_s` / 10): its centre within half the body width
-    + its radius + `margin_m` of the path's centre line. The ego's path position is searched within
+    the horizon (constant velocity): its centre within half the body width + its radius + `margin_m` of the
+    path's centre line at one of 6 times 0, horizon / 5, ..., horizon, or on the other side of the centre
+    line than at the time before (it crossed it in between). The ego's path position is searched within
     theta +- 30 m (theta is the path position in the closed loop).
 
     This decides whether stopping is the *purpose* of the brake mode (`brake_relief`): the path is where
@@ -284,16 +285,22 @@ def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehiclePar
     ex, ey, theta = float(x[State.X]), float(x[State.Y]), float(x[State.THETA])
     s_ego = path.nearest_s(ex, ey, theta - 30.0, theta + 30.0)
     rear_s = s_ego - 0.5 * veh.body_length_m
-    times = [horizon_s * i / 10 for i in range(11)]
+    times = [horizon_s * i / 5 for i in range(6)]
     half_width_m = 0.5 * veh.body_width_m + margin_m
     out = np.zeros(len(obs), dtype=bool)
     for i, (ox, oy, ovx, ovy, radius) in enumerate(obs.tolist()):
         moving = ovx * ovx + ovy * ovy > REST_SPEED_MPS**2
+        side = 0.0  # sign of the lateral offset at the previous time ahead of the rear (0: none yet)
         for t in times if moving else times[:1]:
             px, py = ox + ovx * t, oy + ovy * t
             reach_m = math.hypot(px - ex, py - ey) + 10.0  # on a path that does not fold back
             s = path.nearest_s(px, py, s_ego - reach_m, s_ego + reach_m)
-            if s >= rear_s and abs(path.lateral_offset(px, py, s)) < half_width_m + radius:
+            if s < rear_s:
+                side = 0.0
+                continue
+            d = path.lateral_offset(px, py, s)
+            if abs(d) < half_width_m + radius or side * d < 0:
                 out[i] = True
                 break
+            side = math.copysign(1.0, d)
     return out

@@ -56,6 +56,9 @@ class ReferencePath:
             raise ValueError(f"ReferencePath.left_edge_m = {self.left_edge_m} must be > right_edge_m = "
                              f"{self.right_edge_m}")
         object.__setattr__(self, "segments", seg)
+        # plain-float copies for the scalar paths (`_point_scalar`, `nearest_s`: every control step)
+        object.__setattr__(self, "_rows", [tuple(r) for r in seg.tolist()])
+        object.__setattr__(self, "_starts", seg[:, 0].tolist())
 
     # --- construction -------------------------------------------------------------------------------
     @classmethod
@@ -89,9 +92,9 @@ class ReferencePath:
         return x0 + chord * np.cos(p0 + half), y0 + chord * np.sin(p0 + half), p0 + k * ds
 
     def _point_scalar(self, s: float) -> tuple[float, float, float]:
-        starts = self.segments[:, 0].tolist()
+        starts = self._starts
         i = min(max(bisect.bisect_right(starts, s) - 1, 0), len(starts) - 1)
-        return _on_segment(*self.segments[i].tolist(), s)
+        return _on_segment(*self._rows[i], s)
 
     def project(self, x_m: float, y_m: float, s_guess_m: float, window_m: float = 30.0) -> float:
         """Arc length of the path point closest to (x, y), searched within s_guess +- window [m]."""
@@ -107,11 +110,11 @@ class ReferencePath:
         exact minimiser on each line or arc piece, or an end of the piece's part in the interval); the first
         segment extends before its start and the last beyond its end, as everywhere. A cheap, exact
         alternative to `project` for callers that know the interval (every control step)."""
-        seg, starts = self.segments, self.segments[:, 0]
+        rows, starts = self._rows, self._starts
         best_s, best_d2 = float(s_lo_m), math.inf
-        for i, (s0, x0, y0, p0, k) in enumerate(seg.tolist()):
+        for i, (s0, x0, y0, p0, k) in enumerate(rows):
             lo = s_lo_m if i == 0 else max(s_lo_m, s0)
-            hi = s_hi_m if i == len(seg) - 1 else min(s_hi_m, float(starts[i + 1]))
+            hi = s_hi_m if i == len(rows) - 1 else min(s_hi_m, starts[i + 1])
             if lo > hi:
                 continue
             if k == 0.0:
