@@ -69,6 +69,8 @@ from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX, Input, State
 
+#: The modes whose cost variant applies only while an obstacle lies on the path (`mode_relief`).
+RELIEVED_MODES = ("brake", "accel", "evasive")
 #: Cost terms the guard judges a combined plan by (identical in every mode's cost variant).
 SAFETY_TERMS = ("obstacle", "road_edge", "friction_limit", "sideslip_limit", "yaw_rate_limit")
 
@@ -94,11 +96,12 @@ def default_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
     }
 
 
-def brake_plain_weights(nominal: CostWeights) -> CostWeights:
-    """The brake mode's cost while no obstacle blocks the reference path (`brake_relief = "blocking"`): the
-    nominal weights without the jerk term only. Maximum braking is still explored, but stopping costs what
-    it costs the prior, so the brake mode wins only where slowing down is the cheapest plan anyway."""
-    return nominal.replace(jerk=0.0)
+def plain_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
+    """Each mode's cost while no obstacle lies on the reference path (`mode_relief = "blocking"`): the
+    nominal weights, the brake mode's without the jerk term (its ramp at the jerk limit). Braking,
+    accelerating and swerving are still explored, but their speed errors cost what they cost the prior, so
+    an extra mode wins only where its manoeuvre is the cheapest plan under the nominal cost."""
+    return {"prior": nominal, "brake": nominal.replace(jerk=0.0), "accel": nominal, "evasive": nominal}
 
 
 def safety_weights(nominal: CostWeights) -> CostWeights:
@@ -125,7 +128,7 @@ class _SamplingController:
         if set(self.mode_weights) != set(MODES):
             raise ValueError(f"mode_weights needs exactly the modes {MODES}, got {sorted(self.mode_weights)}")
         self.p_safety_weights = safety_weights(self.task.weights)
-        self.brake_plain = brake_plain_weights(self.task.weights)
+        self.plain_weights = plain_mode_weights(self.task.weights)
         self.ev = evaluator or rollout_evaluator(s.backend, s.dtype, s.horizon, s.n_obstacles,
                                                  s.n_path_segments, s.threads, s.cuda_fast_math,
                                                  s.cuda_rollout == "split")
@@ -158,9 +161,10 @@ class _SamplingController:
         self.u_last = np.zeros((T, NU)) if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
         self._shift = True
         self.activation.reset()
-        self._brake_relief = True  # the brake row holds mode_weights["brake"], as the workspace starts
+        self._relief = True  # the mode rows hold mode_weights, as the workspace starts
         if getattr(self, "ws", None) is not None:
-            self.ws.set_mode_weights("brake", self.mode_weights["brake"].values())
+            for m in RELIEVED_MODES:
+                self.ws.set_mode_weights(m, self.mode_weights[m].values())
 
     def prior(self, x: np.ndarray | None = None, obstacles: np.ndarray | None = None,
               path: ReferencePath | None = None) -> np.ndarray:
@@ -240,7 +244,7 @@ class _SamplingController:
     def _finish(self, u_plan: np.ndarray, x_plan: np.ndarray, cost: float, modes: tuple[ModeResult, ...],
                 selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray, timings: dict[str, float],
                 t0: float, encounter: Any = None, lam: float = float("nan"), ess: float = float("nan"),
-                guard: str = "", brake_relief: bool = False) -> Plan:
+                guard: str = "", mode_relief: bool = False) -> Plan:
         rate = self.task.rate_limits
         u_plan = np.clip(u_plan, -rate, rate)  # host copy: no device sync
         reason = encounter.reason if encounter is not None and encounter.critical else ""
@@ -251,7 +255,7 @@ class _SamplingController:
                     critical_obstacle=None if encounter is None else encounter.index,
                     tcpa_s=math.inf if encounter is None else encounter.tcpa_s,
                     modes_active_reason=reason,
-                    temperature=lam, ess=ess, guard=guard, brake_relief=brake_relief)
+                    temperature=lam, ess=ess, guard=guard, mode_relief=mode_relief)
 
 
 class MPPI(_SamplingController):
@@ -328,7 +332,7 @@ class MultiModalMPPI(_SamplingController):
         p, obs = self.task.params(x, obstacles, path, v_ref_mps)
         encounter = self.activation.update(x, obs, self.vehicle, self.limits)
         means = self.mode_means(x, obs, encounter, path)
-        relief = "brake" in means and self._set_brake_relief(x, obs, path)
+        relief = len(means) > 1 and self._set_mode_relief(x, obs, path)
         names = [m for m in MODES if m in means]
         counts_all = s.mode_counts(tuple(m in means for m in MODES))
         counts = [counts_all[MODES.index(m)] for m in names]
@@ -371,19 +375,21 @@ class MultiModalMPPI(_SamplingController):
         ess = overall_ess(shares, [st.ess for st in ok]) if s.combination == "paper" else float("nan")
         selected = ok[int(np.argmax(shares))].name
         return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
-                            t0, encounter, lam, ess, guard, brake_relief=relief)
+                            t0, encounter, lam, ess, guard, mode_relief=relief)
 
-    def _set_brake_relief(self, x: np.ndarray, obs: np.ndarray, path: ReferencePath | None) -> bool:
-        """Score the brake mode with its relief variant (`mode_weights["brake"]`) when stopping is its
-        purpose -- `brake_relief = "always"`, or an obstacle blocks the reference path (`blocks_path`) --
-        else with `brake_plain_weights`; returns whether the relief applies."""
-        relief = (self.settings.brake_relief == "always"
+    def _set_mode_relief(self, x: np.ndarray, obs: np.ndarray, path: ReferencePath | None) -> bool:
+        """Score the extra modes with their cost variants (`mode_weights`) when their manoeuvres have a
+        purpose -- `mode_relief = "always"`, or an obstacle lies on the reference path (`blocks_path`) --
+        else with `plain_mode_weights`; returns whether the variants apply."""
+        s = self.settings
+        relief = (s.mode_relief == "always"
                   or bool(blocks_path(x, obs, path or self.path, self.vehicle,
-                                      horizon_s=self.settings.horizon * self.settings.dt_s).any()))
-        if relief != self._brake_relief:
-            weights = self.mode_weights["brake"] if relief else self.brake_plain
-            self.ws.set_mode_weights("brake", weights.values())
-            self._brake_relief = relief
+                                      horizon_s=s.horizon * s.dt_s).any()))
+        if relief != self._relief:
+            for m in RELIEVED_MODES:
+                weights = self.mode_weights[m] if relief else self.plain_weights[m]
+                self.ws.set_mode_weights(m, weights.values())
+            self._relief = relief
         return relief
 
     def _guard(self, ev: Any, ok: list[ModeStats]) -> tuple[np.ndarray, np.ndarray, float, str]:
@@ -418,5 +424,5 @@ class MultiModalMPPI(_SamplingController):
         return u_plan, x_plan, plan_cost, alpha, costs, traj, plot, ""
 
 
-__all__ = ["MPPI", "MPPIZero", "MultiModalMPPI", "Input", "SAFETY_TERMS", "default_mode_weights",
-           "safety_weights"]
+__all__ = ["MPPI", "MPPIZero", "MultiModalMPPI", "Input", "RELIEVED_MODES", "SAFETY_TERMS",
+           "default_mode_weights", "plain_mode_weights", "safety_weights"]

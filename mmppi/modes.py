@@ -275,9 +275,9 @@ def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehiclePar
     line than at the time before (it crossed it in between). The ego's path position is searched within
     theta +- 30 m (theta is the path position in the closed loop).
 
-    This decides whether stopping is the *purpose* of the brake mode (`brake_relief`): the path is where
-    the nominal cost steers the car, so an obstacle beside it (the other lane of a double lane change) does
-    not need a stop even while it is on a collision course with the car's current heading, and one that
+    This decides whether the extra modes' manoeuvres have a *purpose* (`mode_relief`): the path is where
+    the nominal cost steers the car, so an obstacle beside it (the other lane of a double lane change) needs
+    no stop or swerve even while it is on a collision course with the car's current heading, and one that
     crosses it ahead (a cyclist from the side) does.
     """
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)

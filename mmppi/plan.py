@@ -94,7 +94,7 @@ class Plan:
         modes_active_reason: why the extra modes were active ("tcpa", "latched") or "" when they were not.
         temperature: lambda of this step's weights; ess: effective sample size over all samples.
         guard: "" when the combined plan was applied, else the mode whose mean replaced it (the guard).
-        brake_relief: the brake mode was scored with its relief variant (stopping was its purpose).
+        mode_relief: the extra modes were scored by their cost variants (an obstacle on the path).
     """
 
     u_applied: np.ndarray
@@ -115,7 +115,7 @@ class Plan:
     temperature: float = float("nan")
     ess: float = float("nan")
     guard: str = ""
-    brake_relief: bool = False
+    mode_relief: bool = False
 
     def share(self, mode: str) -> float:
         """The named mode's share of the weight (0 when inactive or absent)."""

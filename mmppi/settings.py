@@ -26,7 +26,7 @@ BACKENDS = ("c", "cuda", "casadi")
 DTYPES = ("float32", "float64")
 SAMPLERS = ("sobol", "gaussian")
 COMBINATIONS = ("paper", "nominal-reroll")
-BRAKE_RELIEFS = ("blocking", "always")
+MODE_RELIEFS = ("blocking", "always")
 TEMPERATURE_RULES = ("fixed", "spread")
 CUDA_ROLLOUTS = ("fused", "split")
 #: Largest K and T a run may ask for: beyond this a typo would allocate gigabytes (see `check_work`).
@@ -155,11 +155,13 @@ class MPPISettings(ControllerSettings):
     # the combined plan is kept while its safety cost (obstacle, edge, friction, stability terms) is at most
     # this much above the safest mode mean's [cost units]; else the best safe mode mean replaces it
     guard_tolerance: float = 50.0
-    # when the brake mode's cost drops the penalties of being slow (velocity_slow, low_speed): "blocking",
-    # only while an obstacle lies on the reference path ahead (`mmppi.modes.blocks_path`; else it is scored
-    # as the nominal cost without the jerk term), or "always" during an encounter (the earlier rule, an
-    # ablation: after a first evasion the car stopped before an obstacle in the other lane; docs/model.md)
-    brake_relief: str = "blocking"
+    # when the extra modes are scored by their cost variants (the brake mode without the penalties of being
+    # slow, the accel mode without that of being fast, the evasive mode without that of being slow):
+    # "blocking", only while an obstacle lies on the reference path (`mmppi.modes.blocks_path`; else by the
+    # nominal cost, the brake mode's without the jerk term), or "always" during an encounter (the earlier
+    # rule, an ablation: after a first evasion the car stopped before an obstacle in the other lane;
+    # docs/model.md)
+    mode_relief: str = "blocking"
     combine_temperature: float = 20.0  # "nominal-reroll" only: softmax temperature over the re-rolled means
     evasive_lateral_share: float = 0.8  # share of the friction budget the swerve uses laterally
     backend: str = "c"
@@ -198,7 +200,7 @@ class MPPISettings(ControllerSettings):
         self._check_choice("dtype", DTYPES)
         self._check_choice("sampler", SAMPLERS)
         self._check_choice("combination", COMBINATIONS)
-        self._check_choice("brake_relief", BRAKE_RELIEFS)
+        self._check_choice("mode_relief", MODE_RELIEFS)
         self._check_choice("temperature_rule", TEMPERATURE_RULES)
         self._check_bool("cuda_fast_math")
         self._check_bool("cuda_graph")

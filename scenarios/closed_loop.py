@@ -53,7 +53,7 @@ CONTROLLERS = ("mmppi", "mppi", "mppi-zero", "mmppi-reroll", "nlp")
 TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "steer_rad", "ax_mps2",
                 "ay_mps2", "friction_use", "sideslip_rad", "theta_m", "cmd_steer_rad", "cmd_ax_mps2",
                 "u_steer_rate_radps", "u_jerk_mps3", "solve_ms", "tcpa_s", "n_perceived", "fallback",
-                "unconverged", *(f"w_{m}" for m in MODES), "modes_active", "guard", "brake_relief", "ess",
+                "unconverged", *(f"w_{m}" for m in MODES), "modes_active", "guard", "mode_relief", "ess",
                 "temperature", "plan_cost")
 
 
@@ -249,7 +249,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
                      solve,
                      plan.tcpa_s, len(perceived), float(plan.fallback), float(not plan.converged),
                      *(plan.share(m) for m in MODES),
-                     float(bool(plan.modes_active_reason)), float(bool(plan.guard)), float(plan.brake_relief),
+                     float(bool(plan.modes_active_reason)), float(bool(plan.guard)), float(plan.mode_relief),
                      plan.ess,
                      plan.temperature, plan.cost])
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
@@ -384,8 +384,8 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
         "mode_share_mean": {m: float(trace[f"w_{m}"][after].mean()) if len(trace[f"w_{m}"][after]) else 0.0
                             for m in MODES},
         "modes_active_steps": int(trace["modes_active"].sum()), "guard_steps": int(trace["guard"].sum()),
-        # MMPPI: steps whose brake mode was scored with its relief (an obstacle on the path; mmppi.modes)
-        "brake_relief_steps": int(trace["brake_relief"].sum()),
+        # MMPPI: steps whose extra modes were scored by their cost variants (an obstacle on the path)
+        "mode_relief_steps": int(trace["mode_relief"].sum()),
         "fallback_steps": int(trace["fallback"].sum()),
         # NLP MPC: steps whose solve stopped at its iteration or time limit and applied its last iterate
         "unconverged_steps": int(trace["unconverged"].sum()),

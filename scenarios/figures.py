@@ -186,11 +186,11 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
             ax2.plot(tr["t_s"], tr[f"w_{m}"], color=MODE_COLOURS[m], label=m)
         active = tr["modes_active"] > 0
         ax2.fill_between(tr["t_s"], 0, 1, where=active, color="0.9", step="mid", label="modes active")
-        if "brake_relief" in tr:  # traces written before the field existed lack it
-            relief = tr["brake_relief"] > 0
-            ax2.fill_between(tr["t_s"], 0, 1, where=relief, facecolor="none", edgecolor=MODE_COLOURS["brake"],
+        if "mode_relief" in tr:  # traces written before the field existed lack it
+            relief = tr["mode_relief"] > 0
+            ax2.fill_between(tr["t_s"], 0, 1, where=relief, facecolor="none", edgecolor="0.35",
                              hatch="//", lw=0, alpha=0.35, step="mid",
-                             label="brake relief (obstacle on path)")
+                             label="mode cost variants (obstacle on path)")
         ax2.set(xlabel="t [s]", ylabel="MMPPI mode share of the weight", ylim=(-0.05, 1.05))
         ax2.legend(fontsize=8, ncol=3)
     fig.tight_layout()

@@ -206,7 +206,7 @@ def flatten_summary(s: dict[str, Any]) -> dict[str, Any]:
     for key in ("success", "valid", "collision", "off_road", "loss_of_control", "stopped",
                 "stopped_before_first_obstacle", "end", "min_clearance_m", "max_abs_sideslip_deg",
                 "max_abs_yaw_rate_radps", "max_lateral_accel_mps2", "final_speed_mps",
-                "speed_at_first_obstacle_mps", "fallback_steps", "modes_active_steps", "brake_relief_steps",
+                "speed_at_first_obstacle_mps", "fallback_steps", "modes_active_steps", "mode_relief_steps",
                 "sim_time_s",
                 "nlp_solver", "version"):
         row[key] = s.get(key)

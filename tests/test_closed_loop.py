@@ -41,20 +41,20 @@ def test_mmppi_brakes_first_then_evades_on_the_double_lane_change():
     # the paper's dlc behaviour, with the default actuation (the plan one actuator lag ahead; with
     # "integrate" this run leaves the road, RESULTS.md). After A the car returns to the right lane and drives
     # on past B (in the other lane) to the goal; with the brake relief during the whole encounter
-    # (brake_relief = "always", the earlier rule) it stood still there with the way clear
+    # (mode_relief = "always", the earlier rule) it stood still there with the way clear
     s = run_closed_loop(catalog.load("dlc-ttc2.0"), "mmppi", samples=2600, seed=0).summary
     assert s["actuation"] == "lead"
     assert not s["collision"] and not s["off_road"] and not s["stopped_before_first_obstacle"], s
     assert s["mode_share_max"]["brake"] >= 0.05 and s["mode_share_max"]["evasive"] >= 0.05
     assert s["speed_at_first_obstacle_mps"] < 0.85 * s["initial_speed_mps"], s
     assert s["end"] == "goal" and s["stopped_clear_s"] is None and s["success"], s
-    assert 0 < s["brake_relief_steps"] < s["modes_active_steps"], s
+    assert 0 < s["mode_relief_steps"] < s["modes_active_steps"], s
 
 
-def test_brake_relief_always_stops_needlessly_before_the_second_obstacle():
+def test_mode_relief_always_stops_needlessly_before_the_second_obstacle():
     from mmppi.settings import MPPISettings
 
-    settings = MPPISettings(seed=0, brake_relief="always")
+    settings = MPPISettings(seed=0, mode_relief="always")
     s = run_closed_loop(catalog.load("dlc-ttc2.0"), "mmppi", seed=0, settings=settings).summary
     assert s["end"] == "timeout" and s["stopped_clear_s"] is not None and not s["success"], s
 
