@@ -40,7 +40,7 @@ def test_mmppi_stops_before_the_obstacle_on_low_friction():
 def test_mmppi_brakes_first_then_evades_on_the_double_lane_change():
     # the paper's dlc behaviour, with the default actuation (the plan one actuator lag ahead; with
     # "integrate" this run leaves the road, RESULTS.md). After A the car returns to the right lane and drives
-    # on past B (in the other lane) to the goal; with the brake relief during the whole encounter
+    # on past B (in the other lane) to the goal; with the modes' cost variants during the whole encounter
     # (mode_relief = "always", the earlier rule) it stood still there with the way clear
     s = run_closed_loop(catalog.load("dlc-ttc2.0"), "mmppi", samples=2600, seed=0).summary
     assert s["actuation"] == "lead"
