@@ -10,7 +10,8 @@ One control step of `MultiModalMPPI.step` is a pipeline of short calls:
    recomputed every step;
 3. sample: Sobol perturbations for every active mode's block (the first sample of each block is its
    unperturbed mean) and **one** rollout call for all K samples, each scored by its own mode's cost
-   variant (its own weight vector in `p`, `default_mode_weights`);
+   variant (its own weight vector in `p`, `default_mode_weights`) while an obstacle lies on the path, else
+   by the nominal cost (`mode_relief`, `plain_mode_weights`);
 4. weigh: one softmax over all K samples with one rho = the lowest cost of any sample (eq. 1), computed per
    block as the block's own weights and its share a_m of the total weight (`mmppi.weights`);
 5. combine: u = sum_k w_k u_k = sum_m a_m ubar_m (Zhang et al., RA-L 2024, M3P2I). A guard re-rolls the
@@ -87,6 +88,9 @@ def default_mode_weights(nominal: CostWeights) -> dict[str, CostWeights]:
       leaves). Its lane change costs the contouring error as the prior's does, so the evasion is not
       preferred merely for leaving the lane (with a tenth of the contouring weight the swerves went wide
       and 4 of 5 runs on dlc-ttc2.0 left the road; docs/model.md).
+
+    They serve a manoeuvre before or around an obstacle, so the controller applies them only while one
+    lies on the reference path (`MPPISettings.mode_relief`); otherwise `plain_mode_weights`.
     """
     return {
         "prior": nominal,
