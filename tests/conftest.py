@@ -128,3 +128,14 @@ def rng(request):
     seed = int(os.environ.get("MMPPI_TEST_SEED") or secrets.randbits(32))
     print(f"[{request.node.name}] random seed {seed} (replay with MMPPI_TEST_SEED={seed})")
     return np.random.default_rng(seed)
+
+
+def ego_state(vx_mps: float, **fields: float) -> np.ndarray:
+    """A prediction-model state (nx,): zeros, vx = vx_mps, and any `State` field by its lower-case name."""
+    from model.vehicle import NX, State
+
+    x = np.zeros(NX)
+    x[State.VX] = vx_mps
+    for name, value in fields.items():
+        x[State[name.upper()]] = value
+    return x

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import ego_state
 
 from codegen import RolloutResult
 from mmppi.controller import MPPI, SAFETY_TERMS, MPPIZero, MultiModalMPPI, default_mode_weights
@@ -15,18 +16,14 @@ from mmppi.plan import ModeStats
 from mmppi.settings import MPPISettings
 from mmppi.weights import block_stats, importance_weights, mode_shares, overall_ess
 from model import CostWeights, Limits, ReferencePath, VehicleParams
-from model.vehicle import NX, State
+from model.vehicle import State
 
 SETTINGS = MPPISettings(samples=1024, seed=3)
 OBSTACLE_AHEAD = np.array([[45.0, 0.0, 0.0, 0.0, 1.0]])  # 1.8 s ahead at 25 m/s: every mode active
 
 
 def ego(vx=25.0, **kw):
-    x = np.zeros(NX)
-    x[State.VX] = vx
-    for name, value in kw.items():
-        x[State[name.upper()]] = value
-    return x
+    return ego_state(vx, **kw)
 
 
 def test_two_level_softmax_equals_one_softmax_over_all_samples(rng):

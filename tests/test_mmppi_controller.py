@@ -4,6 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import ego_state
 
 from codegen import RolloutResult
 from mmppi.controller import MPPI, MultiModalMPPI
@@ -17,11 +18,7 @@ SETTINGS = MPPISettings(samples=1024, seed=7)
 
 
 def ego(vx=25.0, **kw):
-    x = np.zeros(NX)
-    x[State.VX] = vx
-    for name, value in kw.items():
-        x[State[name.upper()]] = value
-    return x
+    return ego_state(vx, **kw)
 
 
 def min_gap(x_plan, obstacle, dt=0.05):

@@ -4,6 +4,7 @@ docs/model.md)."""
 
 import numpy as np
 import pytest
+from conftest import ego_state
 
 from mmppi.controller import (
     RELIEVED_MODES,
@@ -15,7 +16,6 @@ from mmppi.controller import (
 from mmppi.modes import blocks_path
 from mmppi.settings import MPPISettings
 from model import CostWeights, ReferencePath, VehicleParams
-from model.vehicle import NX, State
 
 SETTINGS = MPPISettings(samples=1024, seed=3)
 V_REF_MPS = 27.8
@@ -24,11 +24,7 @@ OWN_LANE = np.array([[30.0, 0.0, 0.0, 0.0, 0.99]])
 
 
 def ego(vx=17.5, **kw):
-    x = np.zeros(NX)
-    x[State.VX] = vx
-    for name, value in kw.items():
-        x[State[name.upper()]] = value
-    return x
+    return ego_state(vx, **kw)
 
 
 def test_blocks_path_on_a_straight_road():

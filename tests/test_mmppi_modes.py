@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import ego_state
 
 from mmppi.evasive import evasive_mode, plan_swerve
 from mmppi.modes import (
@@ -15,17 +16,13 @@ from mmppi.modes import (
 )
 from model import Limits, ReferencePath, VehicleParams, build_step
 from model.cost import TERMS
-from model.vehicle import NX, Input, State
+from model.vehicle import Input, State
 
 VEH, LIM = VehicleParams(), Limits()
 
 
 def ego(vx=20.0, **kw):
-    x = np.zeros(NX)
-    x[State.VX] = vx
-    for name, value in kw.items():
-        x[State[name.upper()]] = value
-    return x
+    return ego_state(vx, **kw)
 
 
 def test_tcpa_head_on_crossing_receding_static():
