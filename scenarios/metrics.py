@@ -94,6 +94,6 @@ def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Ob
 
 def _arc_length(path: ReferencePath, x: float, y: float, s_ego_m: float, distance_m: float) -> float:
     """Arc length of the path point closest to (x, y), which lies `distance_m` from the ego (at s_ego_m):
-    it is within s_ego +- (distance + 10 m) on any path that does not fold back; a second search refines."""
-    coarse = path.project(x, y, s_ego_m, window_m=distance_m + 10.0)
-    return path.project(x, y, coarse, window_m=2.0)
+    it is within s_ego +- (distance + 10 m) on any path that does not fold back (exact, `nearest_s`)."""
+    reach_m = distance_m + 10.0
+    return path.nearest_s(x, y, s_ego_m - reach_m, s_ego_m + reach_m)
