@@ -149,7 +149,13 @@ class RolloutWorkspace:
         """Replace mode `name`'s cost variant (its row's weight block) from the next evaluation on; on the GPU
         a small upload, so call it only when the variant changes."""
         row = np.asarray(weights, dtype=self.dtype)
-        self.p_rows[self.modes.index(name), self._w] = row if self.xp is np else self.xp.asarray(row)
+        if self.xp is np:
+            self.p_rows[self.modes.index(name), self._w] = row
+            return
+        self.p_rows[self.modes.index(name), self._w] = self.xp.asarray(row)
+        # the graph step replays on its own non-blocking stream, which does not wait for this (the current)
+        # one: finish the write before any later launch can read the row
+        self.xp.cuda.get_current_stream().synchronize()
 
     # --- per step -------------------------------------------------------------------------------------
     def load(self, x: np.ndarray, p: np.ndarray, means: dict[str, np.ndarray]) -> None:

@@ -134,7 +134,9 @@ def test_graph_step_equals_the_eager_step(cp, cls):
     eager, graph = _graph_pair(cls)
     assert graph.ws._device is not None and eager.ws._device is None
     far, near = [[300.0, 0.0, 0.0, 0.0, 1.0]], [[45.0, 0.3, 0.0, 0.0, 1.0]]
-    for i, obstacles in enumerate([far] * 3 + [near] * 4 + [far] * 2):
+    beside = [[45.0, 2.6, 0.0, 0.0, 1.0]]  # modes active (TCPA < 2 s), but off the path: no mode relief
+    reliefs = []
+    for i, obstacles in enumerate([far] * 3 + [near] * 4 + [beside] * 2):
         graph.u_last = eager.u_last.copy()  # the same prior: float32 rounding of the blend must not pile up
         a, b = (ctl.step(_ego(25.0), obstacles, shift=i % 2 == 0) for ctl in (eager, graph))
         assert not a.fallback and not b.fallback, (a.status, b.status)
@@ -149,7 +151,11 @@ def test_graph_step_equals_the_eager_step(cp, cls):
         assert b.cost == pytest.approx(a.cost, rel=1e-4)
         assert b.guard == a.guard and b.selected == a.selected
         np.testing.assert_allclose(b.rollouts, a.rollouts, rtol=1e-4, atol=1e-3)
+        assert b.mode_relief == a.mode_relief
+        reliefs.append(b.mode_relief)
     assert len(graph.ws._device._graphs) == (2 if cls is MultiModalMPPI else 1)
+    if cls is MultiModalMPPI:  # the mode rows were rewritten on the device, in place, both ways
+        assert reliefs == [False] * 3 + [True] * 4 + [False] * 2, reliefs
 
 
 def test_graph_step_over_the_split_rollout(cp):
