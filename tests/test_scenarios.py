@@ -62,6 +62,18 @@ def test_a_stop_can_be_confirmed_before_the_run_ends(name):
     assert scenario.duration_s >= outcome.stop_s + STOP_HOLD_S + 1.0, (scenario.duration_s, outcome.stop_s)
 
 
+@pytest.mark.parametrize("name", catalog.available())
+def test_a_run_at_half_speed_from_the_reveal_reaches_the_goal_before_the_run_ends(name):
+    # a safe but slow resolution (brake, then pass) must not end as a timeout: the run lasts until a car
+    # that slowed to half its initial speed at the reveal and held it reaches the goal
+    scenario = catalog.load(name)
+    outcome = probe(scenario, "hold", duration_s=min(scenario.duration_s, 8.0))
+    assert outcome.reveal_s is not None
+    s_reveal_m = scenario.speed_mps * outcome.reveal_s  # straight ahead at the initial speed, from s = 0
+    needed_s = outcome.reveal_s + (scenario.goal_s_m - s_reveal_m) / (0.5 * scenario.speed_mps)
+    assert scenario.duration_s >= needed_s, (scenario.duration_s, needed_s)
+
+
 def test_low_mu_is_the_high_friction_double_lane_change_at_60_kmh():
     low, high = catalog.load("dlc-low-mu"), catalog.load("dlc-ttc2.0")
     assert [(o.x_m, o.y_m, o.length_m, o.width_m) for o in low.obstacles] == \
