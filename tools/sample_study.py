@@ -88,7 +88,7 @@ def figure(rows: dict[int, list[dict]], controllers: tuple[str, ...], path: Path
     from scenarios.figures import CONTROLLER_COLOURS
 
     ks = sorted(rows)
-    fig, axes = plt.subplots(1, len(DEMO_SCENARIOS), figsize=(3.2 * len(DEMO_SCENARIOS), 3.2), sharey=True)
+    fig, axes = plt.subplots(1, len(DEMO_SCENARIOS), figsize=(3.2 * len(DEMO_SCENARIOS), 3.6), sharey=True)
     for ax, scen in zip(axes, DEMO_SCENARIOS, strict=True):
         for j, ctl in enumerate(controllers):
             rate, lo, hi = [], [], []
@@ -110,8 +110,9 @@ def figure(rows: dict[int, list[dict]], controllers: tuple[str, ...], path: Path
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("success rate (95 % Wilson interval)")
-    axes[0].legend(loc="lower right")
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(controllers), frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -158,9 +159,12 @@ def main() -> int:
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=ROOT).stdout.strip()
+    core_min = sum(s.get("wall_time_s", 0.0) for runs in rows.values() for s in runs) / 60
     described = "".join(f"; {label} = {ctl} with {over}" for label, ctl, over in variants)
     text = (f"Commit {commit}, {machine_info()['cpu']}, c backend, {args.seeds} seeds per cell, "
-            f"{(time.perf_counter() - t0) / 60:.0f} min{described}.\n\n" + table(rows, controllers) + "\n")
+            f"{core_min:.0f} min of one core in all (this call: {(time.perf_counter() - t0) / 60:.0f} min of "
+            f"wall time; runs done at the same commit are reused){described}.\n\n"
+            + table(rows, controllers) + "\n")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "sample_study.md").write_text(text)
     print("\n" + text)
