@@ -117,8 +117,11 @@ def test_success_maps_from_a_table(tmp_path):
 def test_ctrl_c_stops_cleanly_and_keeps_the_finished_cells(tmp_path):
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "scenarios.cli", *SWEEP, "--out", str(out)]
+    # SIGINT back to its default in the child: a shell's background job (`pytest ... &`) ignores it, and a
+    # Python started with SIGINT ignored never raises KeyboardInterrupt
     proc = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "MPLBACKEND": "Agg"}, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+                            stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     while time.time() < deadline and len(done_cells(out)) < 1 and proc.poll() is None:
         time.sleep(0.2)
