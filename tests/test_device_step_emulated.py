@@ -14,13 +14,13 @@ import types
 
 import numpy as np
 import pytest
+from conftest import ego_state
 from scipy.special import ndtri
 
 from codegen.arrays import RolloutResult
 from mmppi.controller import MPPI, MultiModalMPPI
 from mmppi.evaluator import rollout_evaluator
 from mmppi.settings import MPPISettings
-from model.vehicle import NX, State
 
 
 class _State:
@@ -239,12 +239,6 @@ def fake_gpu(monkeypatch):
     mmppi.sampling._cuda_kernels.cache_clear()
 
 
-def _ego(vx=25.0):
-    x = np.zeros(NX)
-    x[State.VX] = vx
-    return x
-
-
 @pytest.mark.parametrize("cls", [MultiModalMPPI, MPPI])
 def test_the_graph_step_equals_the_eager_step(fake_gpu, cls):
     eager, graph = (cls(MPPISettings(backend="cuda", cuda_graph=g, seed=3, samples=520), v_ref_mps=25.0,
@@ -253,9 +247,9 @@ def test_the_graph_step_equals_the_eager_step(fake_gpu, cls):
     far, near = [[300.0, 0.0, 0.0, 0.0, 1.0]], [[45.0, 0.3, 0.0, 0.0, 1.0]]
     for i, obstacles in enumerate([far] * 3 + [near] * 4):
         graph.u_last = eager.u_last.copy()  # the same prior: float32 rounding of the blend must not pile up
-        a = eager.step(_ego(), obstacles, shift=i % 2 == 0)
+        a = eager.step(ego_state(25.0), obstacles, shift=i % 2 == 0)
         before = (_State.uploads, _State.downloads, len(graph.ws._device._graphs))
-        b = graph.step(_ego(), obstacles, shift=i % 2 == 0)
+        b = graph.step(ego_state(25.0), obstacles, shift=i % 2 == 0)
         if len(graph.ws._device._graphs) == before[2]:  # a replayed step: one copy each way
             assert (_State.uploads - before[0], _State.downloads - before[1]) == (1, 1)
         assert not a.fallback and not b.fallback, (a.status, b.status)
@@ -285,5 +279,5 @@ def test_a_fixed_temperature_is_written_once(fake_gpu):
                             temperature=7.0)
     ctl = MultiModalMPPI(settings, v_ref_mps=25.0, evaluator=fake_gpu)
     for _ in range(3):
-        plan = ctl.step(_ego(), [[45.0, 0.3, 0.0, 0.0, 1.0]])
+        plan = ctl.step(ego_state(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]])
         assert plan.temperature == 7.0 and not plan.fallback

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import ego_state
 
 from mmppi.controller import MPPI, MultiModalMPPI
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import MPPISettings
-from model.vehicle import NX, State
 
 pytestmark = pytest.mark.cuda
 SIGMA = np.array([0.1, 4.0])
@@ -38,12 +38,6 @@ def test_samplers_match_c(cp, kind):
     assert err.max() < 5e-5, err.max()  # CUDA's normcdfinvf vs Giles' erfinv, same 23-bit uniforms
 
 
-def _ego(vx):
-    x = np.zeros(NX)
-    x[State.VX] = vx
-    return x
-
-
 @pytest.mark.parametrize("cls", [MultiModalMPPI, MPPI])
 def test_controller_cuda_agrees_with_c_statistically(cp, cls):
     obstacle = [45.0, 0.0, 0.0, 0.0, 1.0]
@@ -53,7 +47,7 @@ def test_controller_cuda_agrees_with_c_statistically(cp, cls):
         for seed in range(3):
             ctl = cls(MPPISettings(backend=backend, seed=seed), v_ref_mps=25.0)
             for _ in range(6):
-                plan = ctl.step(_ego(25.0), [obstacle], shift=False)
+                plan = ctl.step(ego_state(25.0), [obstacle], shift=False)
             assert isinstance(plan.u_plan, np.ndarray) and isinstance(plan.x_plan, np.ndarray)
             assert not plan.fallback and np.all(np.isfinite(plan.x_plan))
             c.append(plan.cost)
@@ -93,13 +87,14 @@ def test_fast_math_rollout_and_controller(cp):
     assert fast is not exact and fast.fast_math
     rng = np.random.default_rng(1)
     ctl = MultiModalMPPI(MPPISettings(backend="cuda", cuda_fast_math=True), v_ref_mps=25.0)
-    p, _ = ctl.task.params(_ego(25.0), np.array([[45.0, 0.0, 0.0, 0.0, 1.0]]))
+    p, _ = ctl.task.params(ego_state(25.0), np.array([[45.0, 0.0, 0.0, 0.0, 1.0]]))
     eps = cp.asarray(rng.normal(0, 1, (50, 2, 2600)) * np.array([0.1, 4.0])[None, :, None], cp.float32)
-    args = (_ego(25.0), np.zeros((1, 50, 2)), eps, np.zeros(2600, np.int32), p[None, :], ctl.u_lo, ctl.u_hi)
+    args = (ego_state(25.0), np.zeros((1, 50, 2)), eps, np.zeros(2600, np.int32), p[None, :], ctl.u_lo,
+            ctl.u_hi)
     a, b = (cp.asnumpy(ev(*args).cost).astype(float) for ev in (exact, fast))
     rel = np.abs(a - b) / np.maximum(np.abs(a), 1.0)
     assert np.mean(rel < 1e-3) >= 0.99, rel.max()
-    plan = ctl.step(_ego(25.0), [[45.0, 0.0, 0.0, 0.0, 1.0]])
+    plan = ctl.step(ego_state(25.0), [[45.0, 0.0, 0.0, 0.0, 1.0]])
     assert not plan.fallback and np.all(np.isfinite(plan.x_plan))
 
 
@@ -107,7 +102,7 @@ def test_workspace_on_the_gpu_equals_the_c_one(cp):
     # the same staged state, rows and re-rolls on both backends (float32 arithmetic on both)
     obstacles = np.array([[45.0, 0.3, 0.0, 0.0, 1.0], [70.0, 3.5, 0.0, 0.0, 1.0]])
     ctls = {b: MultiModalMPPI(MPPISettings(backend=b, samples=512), v_ref_mps=25.0) for b in ("c", "cuda")}
-    x = _ego(25.0)
+    x = ego_state(25.0)
     seqs = np.random.default_rng(0).normal(scale=[0.05, 1.0], size=(4, 50, 2))
     out = {}
     for b, ctl in ctls.items():
@@ -138,7 +133,7 @@ def test_graph_step_equals_the_eager_step(cp, cls):
     reliefs = []
     for i, obstacles in enumerate([far] * 3 + [near] * 4 + [beside] * 2):
         graph.u_last = eager.u_last.copy()  # the same prior: float32 rounding of the blend must not pile up
-        a, b = (ctl.step(_ego(25.0), obstacles, shift=i % 2 == 0) for ctl in (eager, graph))
+        a, b = (ctl.step(ego_state(25.0), obstacles, shift=i % 2 == 0) for ctl in (eager, graph))
         assert not a.fallback and not b.fallback, (a.status, b.status)
         assert "device" in b.timings_ms and "rollout" in a.timings_ms
         assert b.temperature == pytest.approx(a.temperature, rel=1e-5)
@@ -165,7 +160,7 @@ def test_graph_step_over_the_split_rollout(cp):
                            v_ref_mps=25.0)
     assert split.ev.split and not eager.ev.split
     for _ in range(4):
-        a, b = (ctl.step(_ego(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]]) for ctl in (eager, split))
+        a, b = (ctl.step(ego_state(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]]) for ctl in (eager, split))
         assert not b.fallback
         assert b.cost == pytest.approx(a.cost, rel=1e-4)
         np.testing.assert_allclose(b.u_plan, a.u_plan, rtol=1e-3, atol=1e-4)
@@ -174,7 +169,7 @@ def test_graph_step_over_the_split_rollout(cp):
 def test_graph_step_with_a_fixed_temperature(cp):
     eager, graph = _graph_pair(MultiModalMPPI, temperature_rule="fixed")
     for _ in range(3):
-        a, b = (ctl.step(_ego(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]]) for ctl in (eager, graph))
+        a, b = (ctl.step(ego_state(25.0), [[45.0, 0.3, 0.0, 0.0, 1.0]]) for ctl in (eager, graph))
         assert b.temperature == a.temperature == 10.0
         np.testing.assert_allclose(b.u_plan, a.u_plan, rtol=1e-4, atol=1e-5)
 
