@@ -69,12 +69,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
     if args.commonroad_solution and not args.scenario.lower().endswith(".xml"):
         raise ValueError("--commonroad-solution needs a CommonRoad scenario (a .xml file)")
-    out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
     user = _user_files(args)
-    mppi, nlp = _settings_for(args, user)
+    mppi, nlp, overrides = _settings_for(args, user)  # bad settings fail before the output directory exists
+    out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
-                  actuation=args.actuation, settings=nlp if args.controller == "nlp" else mppi, user=user)
+                  actuation=args.actuation, settings=nlp if args.controller == "nlp" else mppi, user=user,
+                  overrides=overrides)
     if args.animate:
         from scenarios.animate import animate_run
 
@@ -174,10 +175,27 @@ def _nlp_for(args: argparse.Namespace, user):
 
 
 def _settings_for(args: argparse.Namespace, user) -> tuple:
-    """(MPPISettings or None, NLPSettings) from --settings, --nlp-settings, --nlp-solver and the run flags."""
-    mppi = (user.settings.mppi_settings(args.backend, args.samples, getattr(args, "seed", 0))
-            if user.settings.mppi else None)
-    return mppi, _nlp_for(args, user)
+    """(MPPISettings or None, NLPSettings, the MPPISettings overrides) from --settings, --setting,
+    --nlp-settings, --nlp-solver and the run flags (None: the controller's defaults with --backend,
+    --samples and --seed)."""
+    from mmppi.settings import MPPISettings
+
+    overrides = _mppi_overrides(args, user)
+    mppi = (MPPISettings.from_dict({"backend": args.backend, "samples": args.samples, **overrides,
+                                    "seed": getattr(args, "seed", 0)}, where="--setting")
+            if overrides else None)
+    return mppi, _nlp_for(args, user), overrides
+
+
+def _mppi_overrides(args: argparse.Namespace, user) -> dict[str, object]:
+    """MPPISettings fields from --settings' [mppi] and --setting KEY=VALUE (which wins), checked."""
+    from mmppi.settings import MPPISettings
+
+    overrides = {**dict(user.settings.mppi), **_settings_overrides(getattr(args, "setting", None))}
+    if "seed" in overrides:
+        raise ValueError("--setting seed: the seed is per run (--seed, or --seeds and --first-seed)")
+    MPPISettings.from_dict(overrides, where="--setting")  # unknown names and bad values fail here
+    return overrides
 
 
 def _nlp_settings(args: argparse.Namespace):
@@ -219,13 +237,14 @@ def _settings_overrides(pairs: list[str] | None) -> dict[str, object]:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.runner import compare
 
-    out = _output_dir(args.out or f"results/{args.scenario}")
     user = _user_files(args)
-    mppi, nlp = _settings_for(args, user)
+    mppi, nlp, overrides = _settings_for(args, user)
+    out = _output_dir(args.out or f"results/{args.scenario}")
     compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
             latency=args.latency, faults=_faults(args.fault), actuation=args.actuation,
-            nlp_settings=nlp, mppi_settings=mppi, optimality=not args.no_optimality, user=user)
+            nlp_settings=nlp, mppi_settings=mppi, optimality=not args.no_optimality, user=user,
+            overrides=overrides)
     return 0
 
 
@@ -249,7 +268,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     if args.seeds < 1 or args.jobs < 1:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     user = _user_files(args)
-    overrides = {**dict(user.settings.mppi), **_settings_overrides(args.setting)}
+    overrides = _mppi_overrides(args, user)
     nlp = _nlp_for(args, user)
     out = _output_dir(args.out)
     user.copy_into(out)
@@ -269,7 +288,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                      seeds=args.seeds, first_seed=args.first_seed,
                      controllers=tuple(_controllers(args.controllers)), backend=args.backend,
                      plant=args.plant, samples=args.samples, actuation=args.actuation,
-                     overrides=user.settings.mppi, nlp_settings=user.settings.nlp,
+                     overrides=tuple(sorted(_mppi_overrides(args, user).items())),
+                     nlp_settings=user.settings.nlp,
                      task=user.task if user.vehicle_path else None)
     spec.check()  # every name and value before the output directory or a cluster is touched
     if args.workers is not None and args.workers < 1:
@@ -354,6 +374,9 @@ def _add_user_file_options(p: argparse.ArgumentParser) -> None:
                         "shipped) or plant-slope (the tyre slope copied, the earlier default)")
     p.add_argument("--settings", metavar="FILE.toml",
                    help="controller settings: [mppi] (MPPISettings) and/or [nlp] (NLPSettings) tables")
+    p.add_argument("--setting", action="append", metavar="KEY=VALUE",
+                   help="override an MPPISettings field of the sampling controllers (repeatable; over "
+                        "--settings' [mppi]), e.g. temperature=30 or mode_split=[1,1,1,0]")
 
 
 def _add_nlp_options(p: argparse.ArgumentParser) -> None:
@@ -477,9 +500,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-seed", type=int, default=0, help="the first seed (default: %(default)s)")
     p.add_argument("--jobs", type=int, default=1,
                    help="Dask worker processes; 1: in this process (default: %(default)s)")
-    p.add_argument("--setting", action="append", metavar="KEY=VALUE",
-                   help="override an MPPISettings field of the sampling controllers (repeatable), "
-                        "e.g. temperature=30")
     _add_fault_option(p)
     p.add_argument("--scenarios", help="comma-separated (default: the four reference scenarios)")
     p.add_argument("--controllers", "--controller", dest="controllers", default="mmppi,mppi",

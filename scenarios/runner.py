@@ -101,14 +101,16 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
             speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
             out_dir: Path | None = None, verbose: bool = True, settings: Any = None,
             faults: Any = None, actuation: str = DEFAULT_ACTUATION, optimality: bool = False,
-            user: Any = None) -> RunResult:
+            user: Any = None, overrides: dict[str, Any] | None = None) -> RunResult:
     """One closed loop (`run_closed_loop`) with a progress line per simulated second; `user`: the
     `scenarios.user_files.UserFiles` of --vehicle / --settings (their task is used, the files are copied
-    into `out_dir` and recorded in the summary)."""
+    into `out_dir` and recorded in the summary); `overrides`: the MPPISettings fields that `settings` got
+    from --settings / --setting, recorded as the summary's `settings_overrides` (sampling controllers)."""
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = log.info if verbose else None
     if verbose:
-        log.info(f"{scenario.name}: {controller} ({backend}, K = {samples}, seed {seed}, plant {plant})")
+        k = getattr(settings, "samples", samples) if controller != "nlp" else samples
+        log.info(f"{scenario.name}: {controller} ({backend}, K = {k}, seed {seed}, plant {plant})")
     task = user.task if user is not None and user.vehicle_path else None
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
                              settings=settings, faults=faults, actuation=actuation, optimality=optimality,
@@ -116,6 +118,8 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     files = user.record() if user is not None else {}
     if files:
         result.summary["user_files"] = files
+    if overrides and controller != "nlp":
+        result.summary["settings_overrides"] = dict(overrides)
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:

@@ -118,3 +118,35 @@ def test_vehicle_presets(tmp_path):
     c_f, c_r = axle_cornering_stiffness_npr(PlantParams())
     assert abs(copied["cornering_stiffness_front_npr"] - c_f) < 0.1
     assert abs(copied["cornering_stiffness_rear_npr"] - c_r) < 0.1
+
+
+def test_setting_flags_override_the_file_and_are_recorded(tmp_path):
+    settings = write(tmp_path, "s.toml", SETTINGS)
+    out = tmp_path / "run"
+    assert main(["run", "curve", "--controller", "mmppi", "--settings", str(settings), "--setting", "samples=48",
+                 "--setting", "mode_split=[1, 1, 1, 0]", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["samples"] == 48  # --setting over the file's 128
+    assert summary["settings_overrides"] == {"temperature": 30.0, "samples": 48, "mode_split": [1, 1, 1, 0]}
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "curve"],
+    ["compare", "curve"],
+    ["campaign", "--scenarios", "curve", "--seeds", "1"],
+    ["sweep", "--scenario", "curve", "--seeds", "1"],
+])
+@pytest.mark.parametrize("setting, message", [
+    ("seed=3", r"--setting seed: the seed is per run"),
+    ("tempreature=3", r"--setting: unknown setting\(s\) \['tempreature'\]"),
+    ("temperature=-1", r"temperature = -1: must be a finite number > 0"),
+    ("temperature", r"expected KEY=VALUE"),
+])
+def test_bad_setting_flags_fail_before_anything_runs(tmp_path, capsys, command, setting, message):
+    import re
+
+    out = tmp_path / "out"
+    assert main([*command, "--setting", setting, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and re.search(message, err), err
+    assert not out.exists()
