@@ -123,8 +123,8 @@ def test_vehicle_presets(tmp_path):
 def test_setting_flags_override_the_file_and_are_recorded(tmp_path):
     settings = write(tmp_path, "s.toml", SETTINGS)
     out = tmp_path / "run"
-    assert main(["run", "curve", "--controller", "mmppi", "--settings", str(settings), "--setting", "samples=48",
-                 "--setting", "mode_split=[1, 1, 1, 0]", "--out", str(out)]) == 0
+    assert main(["run", "curve", "--controller", "mmppi", "--settings", str(settings),
+                 "--setting", "samples=48", "--setting", "mode_split=[1, 1, 1, 0]", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["samples"] == 48  # --setting over the file's 128
     assert summary["settings_overrides"] == {"temperature": 30.0, "samples": 48, "mode_split": [1, 1, 1, 0]}
