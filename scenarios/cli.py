@@ -178,12 +178,10 @@ def _settings_for(args: argparse.Namespace, user) -> tuple:
     """(MPPISettings or None, NLPSettings, the MPPISettings overrides) from --settings, --setting,
     --nlp-settings, --nlp-solver and the run flags (None: the controller's defaults with --backend,
     --samples and --seed)."""
-    from mmppi.settings import MPPISettings
+    from scenarios.user_files import mppi_settings
 
-    overrides = _mppi_overrides(args, user)
-    mppi = (MPPISettings.from_dict({"backend": args.backend, "samples": args.samples, **overrides,
-                                    "seed": getattr(args, "seed", 0)}, where="--setting")
-            if overrides else None)
+    overrides = _mppi_overrides(args, user)  # checked there
+    mppi = mppi_settings(overrides, args.backend, args.samples, args.seed) if overrides else None
     return mppi, _nlp_for(args, user), overrides
 
 

@@ -106,10 +106,15 @@ class Settings:
 
     def mppi_settings(self, backend: str, samples: int, seed: int) -> Any:
         """`MPPISettings`: the file's fields over the command line's backend and samples, its seed."""
-        from mmppi.settings import MPPISettings
+        return mppi_settings(dict(self.mppi), backend, samples, seed)
 
-        return MPPISettings.from_dict({"backend": backend, "samples": samples, **dict(self.mppi),
-                                       "seed": seed})
+
+def mppi_settings(overrides: dict[str, Any], backend: str, samples: int, seed: int) -> Any:
+    """`MPPISettings` with `overrides` (a settings file's [mppi], --setting) over the command line's backend
+    and samples, and the run's seed."""
+    from mmppi.settings import MPPISettings
+
+    return MPPISettings.from_dict({"backend": backend, "samples": samples, **overrides, "seed": seed})
 
 
 def load_settings_file(path: str | Path) -> Settings:

@@ -45,6 +45,11 @@ def outcome(s: dict) -> str:
     return str(s.get("end"))
 
 
+def select(rows: dict[int, list[dict]], k: int, controller: str, scenario: str | None = None) -> list[dict]:
+    """The runs at K = k of one controller, in one scenario (None: all four)."""
+    return [s for s in rows[k] if s["controller"] == controller and scenario in (None, s["scenario"])]
+
+
 def cell_text(runs: list[dict]) -> str:
     n, k = len(runs), sum(bool(s["success"]) for s in runs)
     lo, hi = wilson_interval(k, n)
@@ -59,11 +64,10 @@ def table(rows: dict[int, list[dict]], controllers: tuple[str, ...]) -> str:
     lines = [head, "|---|---|" + "---|" * len(ks)]
     for scen in DEMO_SCENARIOS:
         for ctl in controllers:
-            cells = [cell_text([s for s in rows[k] if s["scenario"] == scen and s["controller"] == ctl])
-                     for k in ks]
+            cells = [cell_text(select(rows, k, ctl, scen)) for k in ks]
             lines.append(f"| {scen} | {ctl} | " + " | ".join(cells) + " |")
     for ctl in controllers:
-        cells = [cell_text([s for s in rows[k] if s["controller"] == ctl]).split(";")[0] for k in ks]
+        cells = [cell_text(select(rows, k, ctl)).split(";")[0] for k in ks]
         lines.append(f"| all four | {ctl} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -93,7 +97,7 @@ def figure(rows: dict[int, list[dict]], controllers: tuple[str, ...], path: Path
         for j, ctl in enumerate(controllers):
             rate, lo, hi = [], [], []
             for k in ks:
-                runs = [s for s in rows[k] if s["scenario"] == scen and s["controller"] == ctl]
+                runs = select(rows, k, ctl, scen)
                 n, ok = len(runs), sum(bool(s["success"]) for s in runs)
                 a, b = wilson_interval(ok, n)
                 rate.append(ok / max(n, 1))
