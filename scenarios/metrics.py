@@ -52,7 +52,11 @@ def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: flo
 
 @dataclass
 class StopDetector:
-    """Feed (t, speed) samples; `stopped` once the speed stayed below the threshold for the hold time."""
+    """Feed (t, speed) samples; `stopped` while the speed has stayed below the threshold for the hold time.
+
+    It is a state, not a latch: a car that drives off again is no longer stopped (a latch would end a run
+    as "stopped", a success, at the first obstacle in the way after any earlier standstill, while driving).
+    """
 
     since_s: float | None = None
     stopped: bool = False
@@ -60,9 +64,9 @@ class StopDetector:
     def update(self, t_s: float, speed_mps: float) -> bool:
         if speed_mps < STOP_SPEED_MPS:
             self.since_s = t_s if self.since_s is None else self.since_s
-            self.stopped = self.stopped or t_s - self.since_s >= STOP_HOLD_S
+            self.stopped = t_s - self.since_s >= STOP_HOLD_S
         else:
-            self.since_s = None
+            self.since_s, self.stopped = None, False
         return self.stopped
 
 

@@ -73,3 +73,40 @@ def test_same_seed_same_run():
     a = run_closed_loop(scenario, "mppi", samples=128, seed=3)
     b = run_closed_loop(scenario, "mppi", samples=128, seed=3)
     np.testing.assert_array_equal(a.trace["x_m"], b.trace["x_m"])
+
+
+class _StopThenDriveOn:
+    """Brakes to a standstill, stands still for about a second with the way clear, then drives on."""
+
+    name = "stop-then-drive-on"
+
+    def __init__(self):
+        from types import SimpleNamespace
+
+        self.settings, self.t_s = SimpleNamespace(dt_s=0.05, horizon=2), -0.05
+
+    def step(self, x, obstacles=()):
+        from mmppi.plan import Plan
+        from model.vehicle import NX, State
+
+        self.t_s += 0.05
+        accel_mps2 = -4.0 if self.t_s < 3.0 else 2.0
+        u = np.array([0.0, np.clip(20.0 * (accel_mps2 - x[State.AX]), -25.0, 25.0)])
+        x_plan = np.zeros((3, NX))
+        return Plan(u_applied=u, u_plan=np.tile(u, (2, 1)), x_plan=x_plan, cost=0.0, modes=(),
+                    selected="prior", rollouts=np.zeros((0, 3, NX)), rollout_modes=np.zeros(0, int))
+
+
+def test_a_car_that_drove_off_after_a_clear_way_stop_is_not_stopped_when_the_way_closes():
+    # a stop used to latch: after any standstill, the first period with an obstacle in the way ended the run
+    # as "stopped" (a success) while the car drove at 6 m/s (seen once, kstudy K = 128, an off-road run)
+    from model import ReferencePath
+    from scenarios.world import Obstacle
+
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    crossing = Obstacle("c", 90.0, -8.0, vy_mps=3.0, start_s=6.0)  # enters the lane ~8 s, far ahead
+    scenario = catalog.Scenario("latch", "", mu=1.0, speed_mps=8.0, duration_s=10.0, goal_s_m=200.0,
+                                path=path, obstacles=(crossing,), reveal="distance", reveal_distance_m=1.0)
+    s = run_closed_loop(scenario, _StopThenDriveOn(), actuation="integrate").summary
+    assert s["stopped_clear_s"] is not None and s["final_speed_mps"] > 1.0, s
+    assert s["end"] == "timeout" and not s["stopped"] and not s["success"], s

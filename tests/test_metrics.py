@@ -44,6 +44,13 @@ def test_stop_detector_on_a_crafted_trace():
     assert stopped_at == pytest.approx(1.5 + STOP_HOLD_S, abs=0.051)  # the short dip did not count
 
 
+def test_stop_detector_clears_when_the_car_drives_off_again():
+    det = StopDetector()
+    assert [det.update(t, v) for t, v in ((0.0, 0.0), (0.6, 0.0), (0.7, 2.0), (0.8, 0.0))] == [
+        False, True, False, False]  # driving off ends the stop; a new one needs the full hold again
+    assert det.update(0.8 + STOP_HOLD_S, 0.0)
+
+
 def test_path_blocked_only_by_an_obstacle_in_the_corridor_ahead():
     path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
     box = Obstacle("B", 155.0, 3.5, length_m=1.4, width_m=1.4)  # the left lane, lateral extent 2.8-4.2 m
