@@ -16,6 +16,7 @@ a one-line ValueError naming the file, the key path (e.g. `obstacles[1].x_m`) an
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import tomllib
 from collections.abc import Callable
@@ -77,6 +78,16 @@ class Scenario:
 
 def available() -> list[str]:
     return sorted(p.stem for p in DATA_DIR.glob("*.toml"))
+
+
+def file_digest(name_or_path: str) -> str:
+    """A short hash of the scenario file's bytes (a built-in's TOML or the file at the path; "" when there is
+    no such file): a cached result is reused only for the same file contents."""
+    path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    except OSError:
+        return ""
 
 
 def load(name_or_path: str) -> Scenario:

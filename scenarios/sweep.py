@@ -120,6 +120,8 @@ class SweepSpec:
         from mmppi.settings import MPPISettings
         from scenarios.faults import Faults
 
+        if "seed" in dict(self.overrides):
+            raise ValueError("--setting seed=...: the seed is the sweep's axis (--seeds, --first-seed)")
         MPPISettings.from_dict(dict(self.overrides), where="--setting")
         if self.faults is not None and not isinstance(self.faults, Faults):
             raise ValueError(f"faults must be a scenarios.faults.Faults, got {type(self.faults).__name__}")
@@ -128,8 +130,14 @@ class SweepSpec:
         n = self.n_cells
         if n > MAX_CELLS:
             raise ValueError(f"the grid has {n} cells (limit {MAX_CELLS}); use fewer values")
+        names: dict[str, str] = {}
         for name in self.scenarios:
             base = catalog.load(name)  # an unknown name or a bad file fails here
+            if base.name in names and names[base.name] != name:
+                # tables and run folders key on the scenario's name: two files of one name would merge
+                raise ValueError(f"scenarios {names[base.name]!r} and {name!r} are both named {base.name!r}; "
+                                 "give each file its own name")
+            names[base.name] = name
             for ttc, mu, speed in itertools.product(self.ttc_s or (None,), self.mu or (None,),
                                                     self.speed_mps or (None,)):
                 if ttc is not None and base.reveal != "ttc":
@@ -156,12 +164,14 @@ class SweepSpec:
 
 
 def cell_id(cell: dict[str, Any], spec: SweepSpec) -> str:
-    """A short stable hash of the cell's axis values, of everything else that decides its result, and of
-    the code's git commit (a cell is reused only by the same commit; uncommitted changes are not seen)."""
+    """A short stable hash of the cell's axis values, of everything else that decides its result (the
+    scenario file's contents among them), and of the code's version: the git commit and a hash of the
+    uncommitted changes to tracked files (`code_version`), so a cell is reused only by the same code."""
     extra = [spec.backend, spec.plant, spec.samples, spec.actuation, repr(spec.overrides),
              repr(spec.faults.active if spec.faults is not None else {}),
              repr(asdict(spec.nlp_settings)) if spec.nlp_settings is not None else "", spec.latency,
-             repr(spec.task.as_summary()) if spec.task is not None else "", _commit()]
+             repr(spec.task.as_summary()) if spec.task is not None else "", _commit(),
+             catalog.file_digest(cell["scenario"])]
     key = json.dumps([cell[a] for a in AXES] + extra, default=repr)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
@@ -171,7 +181,7 @@ _COMMIT: list[str | None] = []
 
 def _commit() -> str | None:
     if not _COMMIT:
-        _COMMIT.append(git_commit())
+        _COMMIT.append(code_version())
     return _COMMIT[0]
 
 
@@ -188,8 +198,8 @@ def run_cell(cell: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
     if controller == "nlp":
         settings = spec.nlp_settings
     elif overrides:
-        settings = MPPISettings.from_dict({"backend": spec.backend, "seed": cell["seed"],
-                                           "samples": spec.samples, **overrides})
+        settings = MPPISettings.from_dict({"backend": spec.backend, "samples": spec.samples, **overrides,
+                                           "seed": cell["seed"]})  # the cell's seed, whatever overrides say
     s = run_closed_loop(scenario, controller, spec.backend, cell["seed"], spec.samples, spec.plant,
                         spec.latency, settings=settings, faults=spec.faults, actuation=spec.actuation,
                         task=spec.task).summary
@@ -237,12 +247,25 @@ def _utc(t: float) -> str:
 
 
 def git_commit() -> str | None:
+    return _git("rev-parse", "--short", "HEAD").strip() or None
+
+
+def code_version() -> str | None:
+    """The git commit, with "+dirty-<hash>" when tracked files have uncommitted changes (the hash of
+    `git diff HEAD`, so two different experiments on one commit differ). Untracked files are not seen."""
+    commit = git_commit()
+    diff = _git("diff", "HEAD")  # the whole work tree (cwd is only inside the repository)
+    if commit is None or not diff:
+        return commit
+    return f"{commit}+dirty-{hashlib.sha256(diff.encode()).hexdigest()[:8]}"
+
+
+def _git(*args: str) -> str:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parent, timeout=10)
-        return out.stdout.strip() or None
+        return subprocess.run(["git", *args], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parent, timeout=10).stdout
     except (OSError, subprocess.SubprocessError):
-        return None
+        return ""
 
 
 def done_cells(out_dir: Path) -> dict[str, dict[str, Any]]:
@@ -319,6 +342,13 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
     elif todo:
         _run_on_dask(todo, spec, scheduler, workers, finished, say)
     done = done_cells(out_dir)
+    ours = {c["cell_id"] for c in cells}
+    foreign = len(set(done) - ours)
+    if foreign:
+        # cells of another grid, commit, setting or scenario file in the same folder: never pooled
+        log.warning(f"sweep: {foreign} cell file(s) in {out_dir / 'cells'} are not of this sweep (another "
+                    "commit, setting or grid); the table leaves them out")
+    done = {k: v for k, v in done.items() if k in ours}
     path = write_table(out_dir, done)
     say(f"wrote {path} and {out_dir / 'runs.csv'} ({len(done)} rows)")
     return path

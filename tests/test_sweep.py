@@ -130,3 +130,42 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_finished_cells(tmp_path):
     assert proc.returncode == 130, output[-2000:]
     assert "interrupted:" in output and "rerun the same command to resume" in output
     assert 1 <= len(done_cells(out)) < 4
+
+
+def test_a_cell_is_not_reused_after_its_scenario_file_changes(tmp_path):
+    from scenarios import catalog
+
+    path = tmp_path / "mine.toml"
+    text = (catalog.DATA_DIR / "dlc-ttc2.0.toml").read_text()
+    path.write_text(text.replace('name = "dlc-ttc2.0"', 'name = "mine"'))
+    before = SweepSpec((str(path),)).cells()[0]["cell_id"]
+    path.write_text(path.read_text().replace("mu = 1.0", "mu = 0.3", 1))
+    assert catalog.load(str(path)).mu == 0.3
+    assert SweepSpec((str(path),)).cells()[0]["cell_id"] != before
+
+
+def test_two_scenario_files_of_one_name_and_a_seed_setting_are_refused(tmp_path):
+    from scenarios import catalog
+
+    copy = tmp_path / "copy.toml"
+    copy.write_text((catalog.DATA_DIR / "dlc-ttc2.0.toml").read_text())
+    with pytest.raises(ValueError, match="both named 'dlc-ttc2.0'"):
+        SweepSpec(("dlc-ttc2.0", str(copy))).check()
+    with pytest.raises(ValueError, match="seed"):
+        SweepSpec(("dlc-ttc2.0",), overrides=(("seed", 7),)).check()
+
+
+def test_the_table_leaves_out_cells_of_another_sweep_in_the_same_folder(tmp_path, caplog):
+    import pandas as pd
+
+    from scenarios.runner import write_json_atomic
+    from scenarios.sweep import run_sweep
+
+    spec = SweepSpec(("dlc-low-mu",), mu=(0.7, 1.0), controllers=("mppi",), samples=256)
+    (tmp_path / "cells").mkdir()
+    for cell in [*spec.cells(), {**spec.cells()[0], "cell_id": "0000000000000000"}]:  # one foreign cell
+        write_json_atomic(tmp_path / "cells" / f"{cell['cell_id']}.json", {**cell, "success": True})
+    run_sweep(spec, tmp_path, workers=0)  # every cell of the spec is done: nothing runs
+    df = pd.read_parquet(tmp_path / "runs.parquet")
+    assert sorted(df["cell_id"]) == sorted(c["cell_id"] for c in spec.cells())
+    assert "1 cell file(s)" in caplog.text and "not of this sweep" in caplog.text
