@@ -69,11 +69,11 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     if table_path.exists():
         table_path.unlink()
     t0 = time.perf_counter()
-    count = [0]
+    count, n_runs = [0], len(spec.cells())
 
     def record(row: dict[str, Any]) -> None:
         count[0] += 1
-        _record(row["summary"], out_dir, count[0], spec.n_cells, t0)
+        _record(row["summary"], out_dir, count[0], n_runs, t0)
 
     cells_dir = out_dir / "sweep"
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)

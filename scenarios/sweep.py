@@ -147,8 +147,17 @@ class SweepSpec:
 
     @property
     def n_cells(self) -> int:
+        """An upper bound (the grid with every seed); `cells()` may hold fewer (`seeded`)."""
         return (len(self.scenarios) * max(1, len(self.ttc_s)) * max(1, len(self.mu))
                 * max(1, len(self.speed_mps)) * self.seeds * len(self.controllers))
+
+    def seeded(self, controller: str, scenario: str) -> bool:
+        """Whether the seed changes a run: it seeds the sampling controllers and the state noise; the NLP
+        MPC without state noise is deterministic, so its other seeds would be copies of one run, counted as
+        independent runs in the tables (it runs the first seed only)."""
+        if controller != "nlp":
+            return True
+        return bool(getattr(self.faults, "state_noise", False) or catalog.load(scenario).faults.state_noise)
 
     def cells(self) -> list[dict[str, Any]]:
         """Every cell: the axis values (None: the scenario's own) and a stable id."""
@@ -156,6 +165,8 @@ class SweepSpec:
         for scen, ttc, mu, speed, seed, ctl in itertools.product(
                 self.scenarios, self.ttc_s or (None,), self.mu or (None,), self.speed_mps or (None,),
                 range(self.first_seed, self.first_seed + self.seeds), self.controllers):
+            if seed != self.first_seed and not self.seeded(ctl, scen):
+                continue
             cell = {"scenario": scen, "ttc_s": ttc, "mu": mu, "speed_mps": speed, "seed": seed,
                     "controller": ctl}
             cell["cell_id"] = cell_id(cell, self)
@@ -322,6 +333,8 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
     todo = [c for c in cells if c["cell_id"] not in done]
     say = log.info if progress else (lambda *a, **k: None)
     say(f"sweep: {len(cells)} cells, {len(cells) - len(todo)} already done in {out_dir}, {len(todo)} to run")
+    if len(cells) < spec.n_cells:
+        log.info("sweep: the NLP MPC is deterministic without state noise: it runs the first seed only")
     commit = _commit()
     t0 = time.perf_counter()
 

@@ -169,3 +169,13 @@ def test_the_table_leaves_out_cells_of_another_sweep_in_the_same_folder(tmp_path
     df = pd.read_parquet(tmp_path / "runs.parquet")
     assert sorted(df["cell_id"]) == sorted(c["cell_id"] for c in spec.cells())
     assert "1 cell file(s)" in caplog.text and "not of this sweep" in caplog.text
+
+
+def test_the_deterministic_nlp_mpc_runs_one_seed_unless_state_noise_makes_seeds_differ():
+    from scenarios.faults import Faults
+
+    spec = SweepSpec(("dlc-ttc2.0",), seeds=3, controllers=("mmppi", "nlp"))
+    assert sorted((c["controller"], c["seed"]) for c in spec.cells()) == [
+        ("mmppi", 0), ("mmppi", 1), ("mmppi", 2), ("nlp", 0)]
+    noisy = SweepSpec(("dlc-ttc2.0",), seeds=3, controllers=("nlp",), faults=Faults(state_noise=True))
+    assert [c["seed"] for c in noisy.cells()] == [0, 1, 2]
