@@ -256,6 +256,18 @@ def pytorch_mppi_bench(
     }
 
 
+def require_peers() -> Any:
+    """torch, after checking that pytorch_mppi imports too (ImportError naming the extra otherwise)."""
+    try:
+        import pytorch_mppi  # noqa: F401
+        import torch
+    except ImportError as err:
+        raise ImportError(
+            f"--peers needs torch and pytorch-mppi: pip install 'mmppi[peers]' ({err})"
+        ) from err
+    return torch
+
+
 def peer_rows(
     ours: list[dict[str, Any]],
     samples: int = 2600,
@@ -265,13 +277,7 @@ def peer_rows(
 ) -> list[dict[str, Any]]:
     """pytorch_mppi on the CPU and, where torch sees a GPU, on it; each row with its ratio to our MMPPI and
     MPPI steps of the same run (`ours`: `mmppi.bench.run_bench`'s results) on the matching backend."""
-    try:
-        import pytorch_mppi  # noqa: F401
-        import torch
-    except ImportError as err:
-        raise RuntimeError(
-            f"--peers needs torch and pytorch-mppi: pip install 'mmppi[peers]' ({err})"
-        ) from err
+    torch = require_peers()
     by_name = {r["name"]: r for r in ours}
     rows = []
     for device, backend in (("cpu", "c"), ("cuda", "cuda")):

@@ -199,6 +199,10 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
               repeats: int = 30, verbose: bool = True, fast_math: bool = False) -> dict[str, Any]:
     """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}."""
     backends = backends or (["c", "cuda"] if gpu_name() else ["c"])
+    if "cuda" in backends:
+        from codegen.backend_cuda import require_cupy
+
+        require_cupy()  # CudaUnavailableError naming what is missing, not rows silently left out
     results: list[dict[str, Any]] = []
     if kind not in BENCH_KINDS:
         raise ValueError(f"bench kind {kind!r}: must be one of {BENCH_KINDS}")

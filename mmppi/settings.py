@@ -110,6 +110,8 @@ class ControllerSettings:
     @classmethod
     def from_toml(cls: type[S], path: str | Path) -> S:
         """Read the class's table (`TOML_TABLE`) of a TOML file; any other table is an error."""
+        if not Path(path).is_file():
+            raise ValueError(f"{path}: no such file")
         try:
             with open(path, "rb") as fh:
                 data = tomllib.load(fh)

@@ -47,6 +47,26 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def campaign_spec(scenarios: tuple[str, ...] = DEMO_SCENARIOS,
+                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
+                  samples: int = 2600, first_seed: int = 0,
+                  overrides: dict[str, Any] | None = None, faults: Any = None,
+                  actuation: str = DEFAULT_ACTUATION, nlp_settings: Any = None, latency: bool = False,
+                  task: Any = None) -> Any:
+    """The campaign's `scenarios.sweep.SweepSpec` (a grid over seeds only), every value checked (ValueError
+    naming the bad one): a caller checks with it before it creates anything."""
+    from scenarios.sweep import SweepSpec
+
+    if actuation not in ACTUATIONS:
+        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
+    spec = SweepSpec(tuple(scenarios), seeds=seeds, first_seed=first_seed, controllers=tuple(controllers),
+                     backend=backend, samples=samples, actuation=actuation,
+                     overrides=tuple(sorted(dict(overrides or {}).items())), faults=faults,
+                     nlp_settings=nlp_settings, latency=latency, task=task)
+    spec.check()
+    return spec
+
+
 def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  controllers: tuple[str, ...] = ("mmppi", "mppi"), seeds: int = 5, backend: str = "c",
                  samples: int = 2600, jobs: int = 1, first_seed: int = 0,
@@ -55,15 +75,10 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  latency: bool = False, task: Any = None) -> list[dict[str, Any]]:
     """Run the campaign (module docstring): a sweep over seeds only (`scenarios.sweep`), `jobs` Dask
     workers (1: in this process); `overrides` are `MPPISettings` fields for the sampling controllers."""
-    from scenarios.sweep import SweepSpec, done_cells, run_sweep
+    from scenarios.sweep import done_cells, run_sweep
 
-    if actuation not in ACTUATIONS:
-        raise ValueError(f"actuation must be one of {', '.join(ACTUATIONS)}, got {actuation!r}")
-    spec = SweepSpec(tuple(scenarios), seeds=seeds, first_seed=first_seed, controllers=tuple(controllers),
-                     backend=backend, samples=samples, actuation=actuation,
-                     overrides=tuple(sorted(dict(overrides or {}).items())), faults=faults,
-                     nlp_settings=nlp_settings, latency=latency, task=task)
-    spec.check()  # every value before anything runs
+    spec = campaign_spec(scenarios, controllers, seeds, backend, samples, first_seed, overrides, faults,
+                         actuation, nlp_settings, latency, task)
     out_dir.mkdir(parents=True, exist_ok=True)
     table_path = out_dir / "results.md"
     if table_path.exists():
@@ -76,12 +91,16 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
         _record(row["summary"], out_dir, count[0], n_runs, t0)
 
     cells_dir = out_dir / "sweep"
+    reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in spec.cells()})
+    log.info(f"campaign: {n_runs} runs, {reused} already done in {cells_dir} (same code and settings: "
+             f"reused), {n_runs - reused} to run")
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
     done = done_cells(cells_dir)
     rows = [done[c["cell_id"]]["summary"] for c in spec.cells()]
     table = aggregate_table(rows) + "\n" + timing_table(rows)
     write_text_atomic(table_path, table)
     print("\n" + table)
+    log.info(f"wrote {table_path} (and a summary.json per run under {out_dir})")
     return rows
 
 

@@ -70,6 +70,9 @@ class Scenario:
         if mu is not None:
             changes["mu"] = SCENARIO["mu"].check(mu, "--mu")
         if ttc_s is not None:
+            if self.reveal != "ttc":
+                raise ValueError(f"--ttc: scenario {self.name!r} reveals its obstacles by {self.reveal!r}, "
+                                 "not by TTC")
             changes["reveal_ttc_s"] = REVEAL["ttc_s"].check(ttc_s, "--ttc")
         if speed_mps is not None:
             changes["speed_mps"] = SCENARIO["speed_mps"].check(speed_mps, "--speed")
@@ -95,6 +98,8 @@ def load(name_or_path: str) -> Scenario:
     CommonRoad XML file (`scenarios.commonroad_io`)."""
     path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
     if not path.is_file():
+        if path.suffix.lower() in (".toml", ".xml") or len(path.parts) > 1:
+            raise ValueError(f"{name_or_path}: no such scenario file")
         raise ValueError(f"unknown scenario {name_or_path!r}; built-in: {', '.join(available())}")
     if path.suffix.lower() == ".xml":  # a CommonRoad scenario (optional extra `commonroad`)
         from scenarios.commonroad_io import load_commonroad

@@ -20,8 +20,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_codegen(args: argparse.Namespace) -> int:
     from mmppi.evaluator import GENERATED_DIR, generate_sources, model_name
 
+    root = _output_dir(args.out) if args.out and not args.check else Path(args.out or GENERATED_DIR)
     sources = generate_sources(args.obstacles, args.path_segments)
-    root = Path(args.out) if args.out else GENERATED_DIR
     directory = root / model_name(args.obstacles, args.path_segments)
     if not args.out and not args.check and "site-packages" in directory.parts:
         raise ValueError(f"{directory} is inside an installed package; write the sources elsewhere with "
@@ -53,6 +53,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 def _output_dir(path: str) -> Path:
     """The output directory, created now so that a bad --out fails before the run, not after it."""
     out = Path(path)
+    _check_parents(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
@@ -62,10 +63,25 @@ def _output_dir(path: str) -> Path:
     return out
 
 
+def _check_parents(path: Path) -> None:
+    """A ValueError naming --out when a folder above `path` is a file (mkdir would fail only later)."""
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"--out {path}: {parent} is a file, not a folder")
+            return
+
+
+def _check_seed(args: argparse.Namespace) -> None:
+    if args.seed < 0:
+        raise ValueError(f"--seed {args.seed}: must be an integer >= 0")
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios import catalog
     from scenarios.runner import run_one
 
+    _check_seed(args)
     catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
     if args.commonroad_solution and not args.scenario.lower().endswith(".xml"):
         raise ValueError("--commonroad-solution needs a CommonRoad scenario (a .xml file)")
@@ -116,8 +132,11 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         raise ValueError(f"--mu {args.mu} (each in [0.05, 2]), --speed {args.speed} (1-60 m/s), --ramp "
                          f"{args.ramp} (0-5 deg/s): out of range")
     out = Path(args.out)
-    if out.parent and not out.parent.exists():
+    _check_parents(out)
+    if not out.parent.is_dir():
         raise ValueError(f"--out {out}: its folder does not exist")
+    if out.is_dir():
+        raise ValueError(f"--out {out}: is a folder; name the vehicle file to write, e.g. {out / 'car.toml'}")
     log.info(f"identify: constant-speed steering ramps at {args.speed:g} m/s, {args.ramp:g} deg/s, mu "
              f"{', '.join(f'{m:g}' for m in mus)}")
     ident, runs = identify(tuple(mus), args.speed, args.ramp, progress=log.info)
@@ -235,6 +254,7 @@ def _settings_overrides(pairs: list[str] | None) -> dict[str, object]:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.runner import compare
 
+    _check_seed(args)
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user)
     out = _output_dir(args.out or f"results/{args.scenario}")
@@ -259,7 +279,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from scenarios.campaign import run_campaign
+    from scenarios.campaign import campaign_spec, run_campaign
     from scenarios.runner import DEMO_SCENARIOS
 
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else DEMO_SCENARIOS
@@ -268,12 +288,14 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     user = _user_files(args)
     overrides = _mppi_overrides(args, user)
     nlp = _nlp_for(args, user)
+    controllers, faults = tuple(_controllers(args.controllers)), _faults(args.fault)
+    task = user.task if user.vehicle_path else None
+    campaign_spec(scenarios, controllers, args.seeds, args.backend, args.samples, args.first_seed, overrides,
+                  faults, args.actuation, nlp, args.latency, task)  # every value before the output folder
     out = _output_dir(args.out)
     user.copy_into(out)
-    run_campaign(out, scenarios, tuple(_controllers(args.controllers)), args.seeds,
-                 args.backend, args.samples, args.jobs, args.first_seed, overrides,
-                 _faults(args.fault), args.actuation, nlp, args.latency,
-                 task=user.task if user.vehicle_path else None)
+    run_campaign(out, scenarios, controllers, args.seeds, args.backend, args.samples, args.jobs,
+                 args.first_seed, overrides, faults, args.actuation, nlp, args.latency, task=task)
     return 0
 
 
@@ -312,6 +334,13 @@ def _cmd_plot_sweep(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from mmppi.bench import run_bench
 
+    for name, minimum in (("samples", 8), ("horizon", 1), ("repeats", 1)):
+        if getattr(args, name) < minimum:
+            raise ValueError(f"--{name} {getattr(args, name)}: must be an integer >= {minimum}")
+    if args.peers:
+        from benchmarks.peers import require_peers
+
+        require_peers()  # before the minutes of our own rows
     report = run_bench(kind=args.controller, backends=args.backend, samples=args.samples,
                        horizon=args.horizon, repeats=args.repeats, verbose=not args.json and not args.peers,
                        fast_math=args.fast_math)
@@ -319,12 +348,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from benchmarks.peers import peer_rows
         from mmppi.bench import format_table
 
-        try:
-            report["results"] += peer_rows(report["results"], args.samples, args.horizon,
-                                           max(3, args.repeats // 3), verbose=not args.json)
-        except RuntimeError as err:
-            print(f"mmppi bench: {err}", file=sys.stderr)
-            return 2
+        report["results"] += peer_rows(report["results"], args.samples, args.horizon,
+                                       max(3, args.repeats // 3), verbose=not args.json)
         if not args.json:
             print(format_table(report))
     if args.json:
@@ -381,8 +406,9 @@ def _add_nlp_options(p: argparse.ArgumentParser) -> None:
     from mmppi.nlp import SOLVERS
 
     p.add_argument("--nlp-solver", choices=SOLVERS,
-                   help="the nlp controller's solver: ipopt (converged, the reference) or sqp-rti (one "
-                        "QP per step) (docs/nlp.md; default: ipopt, or the file's)")
+                   help="the nlp controller's solver: ipopt (converged, the reference), sqp-rti (one "
+                        "QP per step) or fatrop (needs --nlp-settings with derivatives = \"casadi\" and "
+                        "hard_obstacles = false) (docs/nlp.md; default: ipopt, or the file's)")
     p.add_argument("--nlp-settings", metavar="FILE.toml",
                    help="NLPSettings of the nlp controller from the [nlp] table of a TOML file")
 
@@ -554,7 +580,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what to time (sampling: the rollout and both sampling controllers, no NLP)")
     p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
     p.add_argument("--horizon", type=int, default=50, help="T, prediction steps")
-    p.add_argument("--repeats", type=int, default=30, help="timed calls per row")
+    p.add_argument("--repeats", type=int, default=30,
+                   help="timed calls per control-step row (rollout rows: at least 20; NLP rows and peers: "
+                        "a third of it, at least 3)")
     p.add_argument("--fast-math", action="store_true", help="cuda: NVRTC fast math for the controller steps")
     p.add_argument("--peers", action="store_true",
                    help="also time pytorch_mppi on the same model and cost (CPU, and GPU if torch sees one) "
@@ -580,6 +608,10 @@ def _classify(err: BaseException) -> tuple[int, str]:
         return EXIT_ENVIRONMENT, f"compiling a generated kernel failed: {text}"
     if isinstance(err, MemoryError):
         return EXIT_ENVIRONMENT, "out of memory (use fewer --samples)"
+    from codegen.backend_cuda import CudaUnavailableError
+
+    if isinstance(err, CudaUnavailableError):
+        return EXIT_ENVIRONMENT, f"{text} (hint: --backend c runs on the CPU)"
     if isinstance(err, ImportError):
         return EXIT_ENVIRONMENT, f"a package is missing: {text} (see README.md for the optional extras)"
     if isinstance(err, OSError):

@@ -63,13 +63,18 @@ def run_openloop(label: str, u: np.ndarray, mu: float, speed_mps: float = 25.0,
 
 
 def model_summary() -> str:
+    from scenarios.prediction_params import prediction_vehicle
+
     sm = build_step(n_obstacles=2)
-    veh, lim = VehicleParams(), Limits()
+    # the parameters the closed loops use (the plant car's body, the identified stiffnesses), not
+    # `VehicleParams`' generic defaults
+    veh, lim = prediction_vehicle(1.0), Limits()
     lines = [
         "mmppi prediction model",
         f"  states  : {[s.name for s in State]}",
         f"  inputs  : {[i.name for i in Input]}",
-        f"  vehicle : m = {veh.mass_kg} kg, Iz = {veh.yaw_inertia_kgm2} kg m^2, lf = {veh.lf_m} m, "
+        "  vehicle : (the closed loops' default, --vehicle identified)",
+        f"            m = {veh.mass_kg} kg, Iz = {veh.yaw_inertia_kgm2} kg m^2, lf = {veh.lf_m} m, "
         f"lr = {veh.lr_m} m, C_f = {veh.cornering_stiffness_front_npr / 1e3:.1f} kN/rad, "
         f"C_r = {veh.cornering_stiffness_rear_npr / 1e3:.1f} kN/rad",
         f"  limits  : |delta| <= {lim.max_steer_rad} rad, ax in [{lim.min_accel_mps2}, "

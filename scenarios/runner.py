@@ -154,11 +154,30 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_setti
     return results
 
 
+def ending(s: dict[str, Any]) -> str:
+    """How a run ended, with what made a run that reached its end fail: "goal; off road at 3.2 s",
+    "timeout; stood still with the way clear at 5.5 s", "collision at 2.1 s"."""
+    ev = s.get("events", {})
+
+    def at(key: str) -> str:
+        return f" at {ev[key]:.1f} s" if isinstance(ev.get(key), int | float) else ""
+
+    parts = [s["end"] + (at("collision_s") if s["end"] == "collision" else "")]
+    if s.get("collision") and s["end"] != "collision":
+        parts.append("collision" + at("collision_s"))
+    if s.get("off_road"):
+        parts.append("off road" + at("off_road_s"))
+    if s.get("stopped_clear_s") is not None and s["end"] != "stopped":
+        parts.append(f"stood still with the way clear at {s['stopped_clear_s']:.1f} s")
+    return "; ".join(parts)
+
+
 def _one_line(s: dict[str, Any]) -> str:
     clear = s["min_clearance_m"]
     verdict = "SUCCESS" if s["success"] else "FAIL" if s.get("valid", True) else "INVALID"
     shares = ", ".join(f"{m} {v:.2f}" for m, v in s.get("mode_share_max", {}).items() if v > 0)
-    return (f"  -> {verdict} ({s['end']}), min clearance "
+    who = f"{s['controller']}: " if s.get("controller") else ""
+    return (f"  -> {who}{verdict} ({ending(s)}), min clearance "
             f"{'n/a' if clear is None else f'{clear:.2f} m'}, "
             f"max |beta| {s['max_abs_sideslip_deg']:.1f} deg, "
             f"final speed {s['final_speed_mps'] * 3.6:.0f} km/h, solve mean {s['solve_ms']['mean']:.2f} ms "

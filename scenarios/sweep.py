@@ -123,6 +123,8 @@ class SweepSpec:
         if "seed" in dict(self.overrides):
             raise ValueError("--setting seed=...: the seed is the sweep's axis (--seeds, --first-seed)")
         MPPISettings.from_dict(dict(self.overrides), where="--setting")
+        if any(c != "nlp" for c in self.controllers):  # --samples as the sampling controllers will check it
+            MPPISettings.from_dict({**dict(self.overrides), "samples": self.samples}, where="--samples")
         if self.faults is not None and not isinstance(self.faults, Faults):
             raise ValueError(f"faults must be a scenarios.faults.Faults, got {type(self.faults).__name__}")
         if self.nlp_settings is not None and not isinstance(self.nlp_settings, NLPSettings):
@@ -140,10 +142,7 @@ class SweepSpec:
             names[base.name] = name
             for ttc, mu, speed in itertools.product(self.ttc_s or (None,), self.mu or (None,),
                                                     self.speed_mps or (None,)):
-                if ttc is not None and base.reveal != "ttc":
-                    raise ValueError(f"--ttc: scenario {name!r} reveals its obstacles by "
-                                     f"{base.reveal!r}, not by TTC")
-                base.with_overrides(mu, ttc, speed)  # ranges checked by the scenario itself
+                base.with_overrides(mu, ttc, speed)  # ranges and the reveal checked by the scenario itself
 
     @property
     def n_cells(self) -> int:

@@ -12,10 +12,13 @@ with the most distinct values. Other axes are pooled (a cell holds every run wit
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger("mmppi")
 
 #: the axes a map can use: table column -> label
 MAP_AXES = {"ttc_used_s": "reveal TTC [s]", "mu_used": "friction mu [-]", "speed_used_mps": "speed [m/s]",
@@ -122,10 +125,16 @@ def plot_sweep(directory: Path, x: str | None = None, y: str | None = None, a: s
     fig.tight_layout()
     written.append(_save(fig, directory / "success.png"))
 
-    if a in controllers and b in controllers:
+    if a not in controllers or b not in controllers:
+        log.warning(f"plot-sweep: no difference.png: the sweep has controllers {', '.join(controllers)}, not "
+                    f"both --a {a} and --b {b}")
+    else:
         xs, ys, ra, _, _ = grid(df[df["controller"] == a], x, y)
         xb, yb, rb, _, _ = grid(df[df["controller"] == b], x, y)
-        if xs.shape == xb.shape and ys.shape == yb.shape and np.allclose(xs, xb) and np.allclose(ys, yb):
+        same = xs.shape == xb.shape and ys.shape == yb.shape and np.allclose(xs, xb) and np.allclose(ys, yb)
+        if not same:
+            log.warning(f"plot-sweep: no difference.png: {a} and {b} ran on different grids")
+        else:
             fig, ax = plt.subplots(figsize=(6, 4.6))
             diff = ra - rb
             im = _heat(ax, xs, ys, diff, "coolwarm_r", -1.0, 1.0)

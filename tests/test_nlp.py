@@ -224,3 +224,17 @@ def test_result_line_names_fallback_and_unconverged_steps():
     assert "max 47.00 ms" in _one_line(s) and "unconverged" not in _one_line(s)
     line = _one_line({**s, "fallback_steps": 1, "unconverged_steps": 4})
     assert "fallback steps 1, unconverged steps 4" in line
+
+
+def test_result_line_says_which_controller_and_why_a_run_that_ended_failed():
+    from scenarios.runner import _one_line
+
+    s = {"controller": "mmppi", "success": False, "valid": True, "end": "goal", "off_road": True,
+         "min_clearance_m": 1.0, "max_abs_sideslip_deg": 2.0, "final_speed_mps": 20.0,
+         "solve_ms": {"mean": 12.0, "p99": 45.0, "max": 47.0}, "wall_time_s": 3.0,
+         "events": {"off_road_s": 3.25}, "stopped_clear_s": None}
+    assert "-> mmppi: FAIL (goal; off road at 3.2 s)" in _one_line(s)
+    late = {**s, "end": "timeout", "off_road": False, "stopped_clear_s": 5.5}
+    assert "FAIL (timeout; stood still with the way clear at 5.5 s)" in _one_line(late)
+    hit = {**s, "end": "collision", "off_road": False, "collision": True, "events": {"collision_s": 2.1}}
+    assert "FAIL (collision at 2.1 s)" in _one_line(hit)

@@ -179,6 +179,41 @@ def test_cli_errors_are_one_line_with_an_exit_code(tmp_path, capsys):
     assert "tempreature" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["run", "occlusion", "--ttc", "1.5"], "not by TTC"),  # was run silently without the TTC
+    (["run", "curve", "--seed", "-1"], "--seed -1"),
+    (["run", "curve", "--nlp-settings", "nope.toml"], "nope.toml: no such file"),
+    (["run", "curve", "--out", "{file}/sub"], "is a file, not a folder"),
+    (["identify", "--out", "{file}/car.toml"], "is a file, not a folder"),  # was after the 13 s fit
+    (["codegen", "--out", "{file}"], "exists and is not a directory"),
+    (["sweep", "--scenario", "curve", "--samples", "4", "--out", "{dir}/s"], "samples = 4"),  # was a worker
+    (["campaign", "--scenarios", "curve", "--samples", "4", "--out", "{dir}/c"], "samples = 4"),  # traceback
+    (["bench", "--repeats", "0"], "--repeats 0"),
+    (["bench", "--samples", "-3"], "--samples -3"),
+])
+def test_cli_bad_input_fails_first_in_one_line_with_exit_2(argv, message, tmp_path, capsys):
+    (tmp_path / "a-file").write_text("")
+    argv = [a.format(file=tmp_path / "a-file", dir=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("\n") == 1, err
+    assert not (tmp_path / "s").exists() and not (tmp_path / "c").exists()
+
+
+def test_cli_cuda_without_a_gpu_is_an_environment_problem(tmp_path, capsys):
+    from codegen.backend_cuda import CudaUnavailableError, require_cupy
+
+    try:
+        require_cupy()
+        pytest.skip("a GPU is present")
+    except CudaUnavailableError:
+        pass
+    assert main(["run", "curve", "--backend", "cuda", "--out", str(tmp_path / "r")]) == 3
+    assert main(["bench", "--backend", "cuda", "--controller", "rollout"]) == 3
+    err = capsys.readouterr().err
+    assert err.count("--backend c runs on the CPU") == 2 and "internal error" not in err, err
+
+
 def test_cli_environment_problems_exit_3_with_a_hint(tmp_path, capsys, monkeypatch):
     import codegen.build as build
 

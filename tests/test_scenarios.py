@@ -97,6 +97,8 @@ def test_overrides_and_errors():
         catalog.load("dlc-ttc2.0").with_overrides(mu=-1)
     with pytest.raises(ValueError, match="unknown scenario"):
         catalog.load("nope")
+    with pytest.raises(ValueError, match="nope.toml: no such scenario file"):
+        catalog.load("nope.toml")
 
 
 def test_occlusion_and_geometry_helpers():
