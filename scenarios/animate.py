@@ -9,12 +9,15 @@ plan and the path driven so far; below, the speed and the mode shares up to that
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mmppi.modes import MODES
+
+log = logging.getLogger("mmppi")
 
 
 def _scenario(summary: dict[str, Any], scenario: str | None) -> Any:
@@ -115,10 +118,16 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
 
     anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
     written = [run_dir / "animation.gif"]
-    anim.save(written[0], writer=animation.PillowWriter(fps=fps), dpi=72)
+
+    def progress(name: str) -> Any:
+        step = max(1, len(frames) // 4)  # a line at each quarter: rendering takes tens of seconds
+        return lambda i, n: log.info(f"  {name}: frame {i + 1}/{n}") if (i + 1) % step == 0 else None
+
+    anim.save(written[0], writer=animation.PillowWriter(fps=fps), dpi=72, progress_callback=progress("gif"))
     if mp4 and animation.writers.is_available("ffmpeg"):
         written.append(run_dir / "animation.mp4")
-        anim.save(written[1], writer=animation.FFMpegWriter(fps=fps), dpi=90)
+        anim.save(written[1], writer=animation.FFMpegWriter(fps=fps), dpi=90,
+                  progress_callback=progress("mp4"))
     plt.close(fig)
     return written
 
