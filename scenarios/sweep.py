@@ -124,7 +124,10 @@ class SweepSpec:
             raise ValueError("--setting seed=...: the seed is the sweep's axis (--seeds, --first-seed)")
         MPPISettings.from_dict(dict(self.overrides), where="--setting")
         if any(c != "nlp" for c in self.controllers):  # --samples as the sampling controllers will check it
-            MPPISettings.from_dict({**dict(self.overrides), "samples": self.samples}, where="--samples")
+            try:
+                MPPISettings.from_dict({**dict(self.overrides), "samples": self.samples})
+            except ValueError as err:
+                raise ValueError(f"--samples {self.samples}: {err}") from None
         if self.faults is not None and not isinstance(self.faults, Faults):
             raise ValueError(f"faults must be a scenarios.faults.Faults, got {type(self.faults).__name__}")
         if self.nlp_settings is not None and not isinstance(self.nlp_settings, NLPSettings):

@@ -179,7 +179,9 @@ def test_cli_errors_are_one_line_with_an_exit_code(tmp_path, capsys):
     assert "tempreature" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv, message", [
+#: (argv, part of the message) of bad command lines that fail first in one line with exit 2 (also the
+#: source of RELIABILITY.md's table, tools/reliability.py); {file}: an existing file, {dir}: a temp folder
+CLI_BAD = [
     (["run", "occlusion", "--ttc", "1.5"], "not by TTC"),  # was run silently without the TTC
     (["run", "curve", "--seed", "-1"], "--seed -1"),
     (["run", "curve", "--nlp-settings", "nope.toml"], "nope.toml: no such file"),
@@ -190,7 +192,10 @@ def test_cli_errors_are_one_line_with_an_exit_code(tmp_path, capsys):
     (["campaign", "--scenarios", "curve", "--samples", "4", "--out", "{dir}/c"], "samples = 4"),  # traceback
     (["bench", "--repeats", "0"], "--repeats 0"),
     (["bench", "--samples", "-3"], "--samples -3"),
-])
+]
+
+
+@pytest.mark.parametrize("argv, message", CLI_BAD)
 def test_cli_bad_input_fails_first_in_one_line_with_exit_2(argv, message, tmp_path, capsys):
     (tmp_path / "a-file").write_text("")
     argv = [a.format(file=tmp_path / "a-file", dir=tmp_path) for a in argv]

@@ -74,14 +74,18 @@ def bad_inputs(tmp: Path) -> list[tuple[str, str, str]]:
             rows.append((what, "ValueError", str(err)))
     a_file = tmp / "a-file"
     a_file.write_text("")
-    for argv in (["run", "no-such-scenario"], ["run", "curve", "--speed", "inf"],
-                 ["run", "curve", "--mu", "-1"], ["run", "curve", "--out", str(a_file)],
-                 ["run", "curve", "--fault", "nope"],
-                 ["campaign", "--setting", "tempreature=3", "--out", str(tmp / "c")],
-                 ["campaign", "--controllers", "mmppi,pid", "--out", str(tmp / "c")]):
+    cases = [["run", "no-such-scenario"], ["run", "curve", "--speed", "inf"],
+             ["run", "curve", "--mu", "-1"], ["run", "curve", "--out", "{file}"],
+             ["run", "curve", "--fault", "nope"],
+             ["campaign", "--setting", "tempreature=3", "--out", "{dir}/c"],
+             ["campaign", "--controllers", "mmppi,pid", "--out", "{dir}/c"],
+             *(argv for argv, _ in _load_test_module("test_reliability").CLI_BAD)]
+    for case in cases:
+        argv = [a.format(file=a_file, dir=tmp) for a in case]
         code, message = _cli(argv)
-        shown = " ".join(a if a not in (str(a_file), str(tmp / "c")) else "PATH" for a in argv)
-        rows.append((f"`mmppi {shown}`", f"exit {code}", message.replace(str(a_file), "PATH")))
+        shown = " ".join(a.replace("{file}", "FILE").replace("{dir}", "DIR") for a in case)
+        message = message.replace(str(a_file), "FILE").replace(str(tmp), "DIR")
+        rows.append((f"`mmppi {shown}`", f"exit {code}", message))
     return rows
 
 
