@@ -8,7 +8,9 @@ no CasADi import — so a GPU machine without CasADi can run the kernels.
 Spec fields (JSON): ``format`` (1), ``kind`` ("rollout"), ``name`` (step function name), ``kernel`` (C
 symbol prefix: the kernel is ``<kernel>_rollout``), ``nx``, ``nu``, ``np``, ``names`` (input and output
 names), ``signature`` (``Signature.to_json``), ``sources`` ({"c-float32": {"file", "sha256"}, ...}),
-``hash`` (SHA-256 over all sources), ``meta`` (caller's free-form, JSON-serialisable data).
+``hash`` (SHA-256 over all sources), ``function_sha256`` (``function_fingerprint`` of the step function the
+sources were generated from: a loader that has CasADi can tell that the function changed since), ``meta``
+(caller's free-form, JSON-serialisable data).
 """
 
 from __future__ import annotations
@@ -105,7 +107,23 @@ def generate_rollout_sources(
             sources[f"{dialect}-{dtype}"], sig = rollout_source(step_fn, Style(dialect, dtype), block)
     if sig is None:
         raise ValueError("generate_rollout_sources: no dialect or dtype requested")
-    return RolloutSources(rollout_spec(sig, sources, meta), sources)
+    spec = rollout_spec(sig, sources, meta)
+    spec["function_sha256"] = function_fingerprint(step_fn)
+    return RolloutSources(spec, sources)
+
+
+def function_fingerprint(fn: Any) -> str:
+    """SHA-256 of a CasADi function's serialisation: the same for two builds of the same expressions, and
+    different when any operation or constant changed (a CasADi release that serialises differently also
+    changes it, which only costs a regeneration)."""
+    return source_hash(fn.serialize())
+
+
+def is_stale(sources: RolloutSources, step_fn: Any) -> bool:
+    """Whether ``sources`` were generated from another function than ``step_fn`` (or record none)."""
+    from codegen.emit import as_sx_function
+
+    return sources.spec.get("function_sha256") != function_fingerprint(as_sx_function(step_fn))
 
 
 def rollout_spec(

@@ -2,11 +2,15 @@
 
 The `c` and `cuda` kernels come from the sources that `mmppi codegen` writes into
 `mmppi/generated/<model>/` (so no CasADi is needed at run time, e.g. on a GPU machine); if they are missing
-they are generated on the fly from `model.build_step`. The `casadi` backend is CasADi's own evaluation.
+they are generated on the fly from `model.build_step`. Where CasADi is installed, the committed sources are
+checked against the symbolic model (`codegen.sources.is_stale`, about 0.6 s once per process): after a change
+to `model/` without `mmppi codegen`, they are generated on the fly too, with a warning, so a run never uses
+the kernels of an older model. The `casadi` backend is CasADi's own evaluation.
 """
 
 from __future__ import annotations
 
+import warnings
 from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -47,6 +51,32 @@ def generate_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
 
 
 @cache
+def committed_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
+    """The committed kernel sources of a model configuration, or freshly generated ones where they are
+    missing or, with CasADi installed, stale against `model.build_step` (a warning says so)."""
+    import codegen
+
+    directory = GENERATED_DIR / model_name(n_obstacles, n_path_segments)
+    if not directory.is_dir():
+        return generate_sources(n_obstacles, n_path_segments)
+    sources = codegen.read_rollout_sources(directory)
+    try:
+        import casadi  # noqa: F401
+    except ImportError:  # a machine that runs the committed kernels only (e.g. a GPU box)
+        return sources
+    from codegen.sources import is_stale
+    from model import build_step
+
+    if not is_stale(sources, build_step(n_obstacles=n_obstacles, n_path_segments=n_path_segments).fn):
+        return sources
+    warnings.warn(f"the kernels in {directory} are stale (model/ changed since `mmppi codegen`): using "
+                  "kernels generated now from model.build_step; run `mmppi codegen` to update the committed "
+                  "ones",
+                  stacklevel=2)
+    return generate_sources(n_obstacles, n_path_segments)
+
+
+@cache
 def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int = 50, n_obstacles: int = 2,
                       n_path_segments: int = 4, threads: int = 0,
                       fast_math: bool = False, split: bool = False) -> RolloutEvaluator:
@@ -63,10 +93,6 @@ def rollout_evaluator(backend: str = "c", dtype: str = "float32", horizon: int =
 
         fn = build_step(n_obstacles=n_obstacles, n_path_segments=n_path_segments).fn
         return codegen.compile_rollout(fn, horizon, backend="casadi", dtype=dtype, threads=threads_arg)
-    directory = GENERATED_DIR / model_name(n_obstacles, n_path_segments)
-    if directory.is_dir():
-        sources = codegen.read_rollout_sources(directory)
-    else:
-        sources = generate_sources(n_obstacles, n_path_segments)
+    sources = committed_sources(n_obstacles, n_path_segments)
     return codegen.load_rollout(sources, backend=backend, dtype=dtype, horizon=horizon, threads=threads_arg,
                                 fast_math=fast_math and backend == "cuda", split=split and backend == "cuda")

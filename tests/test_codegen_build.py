@@ -270,3 +270,16 @@ def test_import_codegen_does_not_import_casadi():
 
 def test_toy_x0_shape():
     assert toy_x0().shape == (9,)
+
+
+def test_sources_record_their_function_and_tell_when_it_changed(toy_step):
+    import casadi as ca
+
+    from codegen.sources import is_stale
+
+    sources = codegen.generate_rollout_sources(toy_step)
+    assert not is_stale(sources, toy_step)
+    x, u, k, p = (ca.SX.sym(n, toy_step.size1_in(i)) for i, n in enumerate(("x", "u", "k", "p")))
+    x_next, cost = toy_step(x, u, k, p)
+    changed = ca.Function(toy_step.name(), [x, u, k, p], [x_next, 1.01 * cost])  # one constant differs
+    assert is_stale(sources, changed)

@@ -6,6 +6,8 @@ realistic ranges every run (seed printed by the `rng` fixture).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -86,3 +88,28 @@ def test_generated_sources_are_current_and_load(rng):
     ref = codegen.compile_rollout(SM.fn, T, backend="casadi", dtype="float64")(*args, want_traj=True)
     res = ev(*args, want_traj=True)
     assert rel_err(res.cost, ref.cost).max() < 1e-10 and rel_err(res.traj, ref.traj).max() < 1e-10
+
+
+def test_stale_committed_kernels_are_replaced_by_fresh_ones_with_a_warning(monkeypatch):
+    # a change to model/ without `mmppi codegen` used to run the committed (older) kernels silently
+    import casadi as ca
+
+    import mmppi.evaluator as evaluator
+    import model
+
+    real = model.build_step(n_obstacles=2, n_path_segments=4)
+    x, u, k, p = (ca.SX.sym(n, real.fn.size1_in(i)) for i, n in enumerate(("x", "u", "k", "p")))
+    x_next, cost = real.fn(x, u, k, p)
+    edited = ca.Function(real.fn.name(), [x, u, k, p], [x_next, 2.0 * cost])
+    monkeypatch.setattr(model, "build_step", lambda **kw: type("SM", (), {"fn": edited})())
+    monkeypatch.setattr(evaluator, "generate_sources", lambda *a: "fresh")
+    evaluator.committed_sources.cache_clear()
+    try:
+        with pytest.warns(UserWarning, match="stale .* run `mmppi codegen`"):
+            assert evaluator.committed_sources(2, 4) == "fresh"
+    finally:
+        evaluator.committed_sources.cache_clear()
+    monkeypatch.undo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the real model: the committed kernels, no warning
+        assert evaluator.committed_sources(2, 4).spec["function_sha256"]
