@@ -95,10 +95,11 @@ class ControllerSettings:
         return dataclasses.replace(self, **changes)
 
     @classmethod
-    def from_dict(cls: type[S], data: dict[str, Any], where: str = "") -> S:
-        """An instance from a mapping of field values (TOML lists become tuples); unknown keys are errors."""
+    def from_dict(cls: type[S], data: dict[str, Any], where: str = "", exclude: tuple[str, ...] = ()) -> S:
+        """An instance from a mapping of field values (TOML lists become tuples); unknown keys are errors.
+        `exclude`: fields the caller sets itself (e.g. the seed of a run), unknown here."""
         where = where or cls.__name__
-        known = {f.name: f for f in fields(cls)}
+        known = {f.name: f for f in fields(cls) if f.name not in exclude}
         unknown = set(data) - set(known)
         if unknown:
             raise ValueError(f"{where}: unknown setting(s) {sorted(unknown)}; known: {sorted(known)}")

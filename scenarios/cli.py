@@ -211,7 +211,7 @@ def _mppi_overrides(args: argparse.Namespace, user) -> dict[str, object]:
     overrides = {**dict(user.settings.mppi), **_settings_overrides(getattr(args, "setting", None))}
     if "seed" in overrides:
         raise ValueError("--setting seed: the seed is per run (--seed, or --seeds and --first-seed)")
-    MPPISettings.from_dict(overrides, where="--setting")  # unknown names and bad values fail here
+    MPPISettings.from_dict(overrides, where="--setting", exclude=("seed",))  # unknown names, bad values
     return overrides
 
 

@@ -122,7 +122,7 @@ class SweepSpec:
 
         if "seed" in dict(self.overrides):
             raise ValueError("--setting seed=...: the seed is the sweep's axis (--seeds, --first-seed)")
-        MPPISettings.from_dict(dict(self.overrides), where="--setting")
+        MPPISettings.from_dict(dict(self.overrides), where="--setting", exclude=("seed",))
         if any(c != "nlp" for c in self.controllers):  # --samples as the sampling controllers will check it
             try:
                 MPPISettings.from_dict({**dict(self.overrides), "samples": self.samples})
