@@ -264,19 +264,22 @@ def git_commit() -> str | None:
 
 
 def code_version() -> str | None:
-    """The git commit, with "+dirty-<hash>" when tracked files have uncommitted changes (the hash of
-    `git diff HEAD`, so two different experiments on one commit differ). Untracked files are not seen."""
+    """The git commit, with "+dirty-<hash>" when tracked files other than the docs (*.md, docs/) have
+    uncommitted changes (the hash of that `git diff HEAD`, so two different experiments on one commit
+    differ, and editing RESULTS.md during a sweep does not invalidate its cells). Untracked files are not
+    seen."""
     commit = git_commit()
-    diff = _git("diff", "HEAD")  # the whole work tree (cwd is only inside the repository)
+    diff = _git("diff", "HEAD", "--", ".", ":(exclude)*.md", ":(exclude)docs")
     if commit is None or not diff:
         return commit
     return f"{commit}+dirty-{hashlib.sha256(diff.encode()).hexdigest()[:8]}"
 
 
 def _git(*args: str) -> str:
+    """A git command's stdout, run at the checkout's root ("" outside a checkout)."""
     try:
         return subprocess.run(["git", *args], capture_output=True, text=True,
-                              cwd=Path(__file__).resolve().parent, timeout=10).stdout
+                              cwd=Path(__file__).resolve().parents[1], timeout=10).stdout
     except (OSError, subprocess.SubprocessError):
         return ""
 
