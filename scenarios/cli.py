@@ -86,7 +86,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.commonroad_solution and not args.scenario.lower().endswith(".xml"):
         raise ValueError("--commonroad-solution needs a CommonRoad scenario (a .xml file)")
     user = _user_files(args)
-    mppi, nlp, overrides = _settings_for(args, user)  # bad settings fail before the output directory exists
+    mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
     out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
@@ -193,14 +193,19 @@ def _nlp_for(args: argparse.Namespace, user):
     return user.settings.nlp.replace(solver=args.nlp_solver) if args.nlp_solver else user.settings.nlp
 
 
-def _settings_for(args: argparse.Namespace, user) -> tuple:
+def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tuple:
     """(MPPISettings or None, NLPSettings, the MPPISettings overrides) from --settings, --setting,
     --nlp-settings, --nlp-solver and the run flags (None: the controller's defaults with --backend,
-    --samples and --seed)."""
+    --samples and --seed). `sampling`: a sampling controller will run, so --samples is checked now."""
     from scenarios.user_files import mppi_settings
 
     overrides = _mppi_overrides(args, user)  # checked there
     mppi = mppi_settings(overrides, args.backend, args.samples, args.seed) if overrides else None
+    if mppi is None and sampling:
+        try:  # the defaults with --samples: a bad value fails before the output directory exists
+            mppi_settings({}, args.backend, args.samples, args.seed)
+        except ValueError as err:
+            raise ValueError(f"--samples {args.samples}: {err}") from None
     return mppi, _nlp_for(args, user), overrides
 
 
@@ -252,13 +257,16 @@ def _settings_overrides(pairs: list[str] | None) -> dict[str, object]:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    from scenarios import catalog
     from scenarios.runner import compare
 
     _check_seed(args)
+    catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
+    controllers = _controllers(args.controllers)
     user = _user_files(args)
-    mppi, nlp, overrides = _settings_for(args, user)
+    mppi, nlp, overrides = _settings_for(args, user, sampling=any(c != "nlp" for c in controllers))
     out = _output_dir(args.out or f"results/{args.scenario}")
-    compare(args.scenario, _controllers(args.controllers), out, backend=args.backend, seed=args.seed,
+    compare(args.scenario, controllers, out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
             latency=args.latency, faults=_faults(args.fault), actuation=args.actuation,
             nlp_settings=nlp, mppi_settings=mppi, optimality=not args.no_optimality, user=user,

@@ -192,6 +192,8 @@ CLI_BAD = [
     (["campaign", "--scenarios", "curve", "--samples", "4", "--out", "{dir}/c"], "samples = 4"),  # traceback
     (["bench", "--repeats", "0"], "--repeats 0"),
     (["bench", "--samples", "-3"], "--samples -3"),
+    (["run", "curve", "--samples", "4", "--out", "{dir}/s"], "--samples 4"),  # was after the run's header
+    (["compare", "occlusion", "--ttc", "1.5", "--out", "{dir}/c"], "not by TTC"),  # was after its folder
 ]
 
 
