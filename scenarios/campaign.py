@@ -84,19 +84,20 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     if table_path.exists():
         table_path.unlink()
     t0 = time.perf_counter()
-    count, n_runs = [0], len(spec.cells())
+    cells = spec.cells()
+    count, n_runs = [0], len(cells)
 
     def record(row: dict[str, Any]) -> None:
         count[0] += 1
         _record(row["summary"], out_dir, count[0], n_runs, t0)
 
     cells_dir = out_dir / "sweep"
-    reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in spec.cells()})
+    reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in cells})
     log.info(f"campaign: {n_runs} runs, {reused} already done in {cells_dir} (same code and settings: "
              f"reused), {n_runs - reused} to run")
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
     done = done_cells(cells_dir)
-    rows = [done[c["cell_id"]]["summary"] for c in spec.cells()]
+    rows = [done[c["cell_id"]]["summary"] for c in cells]
     table = aggregate_table(rows) + "\n" + timing_table(rows)
     write_text_atomic(table_path, table)
     print("\n" + table)

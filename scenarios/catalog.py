@@ -83,12 +83,16 @@ def available() -> list[str]:
     return sorted(p.stem for p in DATA_DIR.glob("*.toml"))
 
 
+def _file(name_or_path: str) -> Path:
+    """The file of a built-in scenario's name, else the path as given."""
+    return DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
+
+
 def file_digest(name_or_path: str) -> str:
     """A short hash of the scenario file's bytes (a built-in's TOML or the file at the path; "" when there is
     no such file): a cached result is reused only for the same file contents."""
-    path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+        return hashlib.sha256(_file(name_or_path).read_bytes()).hexdigest()[:16]
     except OSError:
         return ""
 
@@ -96,7 +100,7 @@ def file_digest(name_or_path: str) -> str:
 def load(name_or_path: str) -> Scenario:
     """A built-in scenario by name, a scenario TOML file by path, checked completely (module docstring), or a
     CommonRoad XML file (`scenarios.commonroad_io`)."""
-    path = DATA_DIR / f"{name_or_path}.toml" if name_or_path in available() else Path(name_or_path)
+    path = _file(name_or_path)
     if not path.is_file():
         if path.suffix.lower() in (".toml", ".xml") or len(path.parts) > 1:
             raise ValueError(f"{name_or_path}: no such scenario file")

@@ -164,27 +164,30 @@ class SweepSpec:
     def cells(self) -> list[dict[str, Any]]:
         """Every cell: the axis values (None: the scenario's own) and a stable id."""
         out = []
+        # per scenario and controller, not per cell: each reads the scenario's file
+        digests = {scen: catalog.file_digest(scen) for scen in self.scenarios}
+        seeded = {(ctl, scen): self.seeded(ctl, scen) for ctl in self.controllers for scen in self.scenarios}
         for scen, ttc, mu, speed, seed, ctl in itertools.product(
                 self.scenarios, self.ttc_s or (None,), self.mu or (None,), self.speed_mps or (None,),
                 range(self.first_seed, self.first_seed + self.seeds), self.controllers):
-            if seed != self.first_seed and not self.seeded(ctl, scen):
+            if seed != self.first_seed and not seeded[ctl, scen]:
                 continue
             cell = {"scenario": scen, "ttc_s": ttc, "mu": mu, "speed_mps": speed, "seed": seed,
                     "controller": ctl}
-            cell["cell_id"] = cell_id(cell, self)
+            cell["cell_id"] = cell_id(cell, self, digests[scen])
             out.append(cell)
         return out
 
 
-def cell_id(cell: dict[str, Any], spec: SweepSpec) -> str:
+def cell_id(cell: dict[str, Any], spec: SweepSpec, scenario_digest: str) -> str:
     """A short stable hash of the cell's axis values, of everything else that decides its result (the
-    scenario file's contents among them), and of the code's version: the git commit and a hash of the
-    uncommitted changes to tracked files (`code_version`), so a cell is reused only by the same code."""
+    scenario file's contents among them: `scenario_digest`, its `catalog.file_digest`), and of the code's
+    version: the git commit and a hash of the uncommitted changes to tracked files (`code_version`), so a
+    cell is reused only by the same code."""
     extra = [spec.backend, spec.plant, spec.samples, spec.actuation, repr(spec.overrides),
              repr(spec.faults.active if spec.faults is not None else {}),
              repr(asdict(spec.nlp_settings)) if spec.nlp_settings is not None else "", spec.latency,
-             repr(spec.task.as_summary()) if spec.task is not None else "", _commit(),
-             catalog.file_digest(cell["scenario"])]
+             repr(spec.task.as_summary()) if spec.task is not None else "", _commit(), scenario_digest]
     key = json.dumps([cell[a] for a in AXES] + extra, default=repr)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
