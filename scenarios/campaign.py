@@ -7,7 +7,8 @@ and an ETA per finished run. The sweep's cell files and tidy table are in `OUT/s
 interrupted campaign at the same commit resumes. Each run's `summary.json` lands in
 `OUT/<scenario>/<controller>/seed<N>/` as it finishes; `OUT/results.md` (the aggregate table) is written
 last, atomically, and an interrupted campaign removes the stale one first, so the folder never shows a table
-that does not match its summaries.
+that does not match its summaries. Then `OUT/<scenario>/campaign.png` draws every run of the scenario
+(`scenarios.campaign_figures`: paths, speed over X, the mode shares over the seeds).
 
 Per scenario and controller the table gives: successes with a 95 % Wilson interval, collisions, runs off
 road, losses of control, the paper's behaviours (stops before the first obstacle; the brake mode's share
@@ -102,6 +103,11 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     write_text_atomic(table_path, table)
     print("\n" + table)
     log.info(f"wrote {table_path} (and a summary.json per run under {out_dir})")
+    from scenarios.campaign_figures import plot_campaign
+
+    figures = plot_campaign([done[c["cell_id"]] for c in cells], out_dir)
+    if figures:
+        log.info(f"figures: {', '.join(str(f) for f in figures)}")
     return rows
 
 

@@ -339,6 +339,14 @@ def _cmd_plot_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plot_campaign(args: argparse.Namespace) -> int:
+    from scenarios.campaign_figures import plot_campaign_dir
+
+    for path in plot_campaign_dir(Path(args.directory)):
+        log.info(f"wrote {path}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from mmppi.bench import run_bench
 
@@ -579,6 +587,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--a", default="mmppi", help="difference map: this controller ...")
     p.add_argument("--b", default="mppi", help="... minus this one")
     p.set_defaults(func=_cmd_plot_sweep)
+
+    p = sub.add_parser("plot-campaign", help="every run of a campaign, per scenario: paths, speeds, modes")
+    p.add_argument("directory", help="the campaign's --out directory")
+    p.set_defaults(func=_cmd_plot_campaign)
 
     p = sub.add_parser("bench", help="timings of the rollout and of full control steps")
     p.add_argument("--backend", action="append", choices=("c", "cuda", "casadi"),

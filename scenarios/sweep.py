@@ -11,7 +11,8 @@ Output directory:
 
 * `cells/<cell id>.json` -- one finished cell: its axis values, the flattened metrics, where and with
   what it ran. Written atomically by the client as each cell finishes; a rerun of the same sweep skips the
-  cells that have one (resume after a crash or Ctrl-C).
+  cells that have one (resume after a crash or Ctrl-C). It also keeps the run's whole summary and a compact
+  20 Hz track (`compact_track`: time, position, velocity, mode shares) for the campaign figures.
 * `runs.parquet` (pyarrow) and `runs.csv` -- the tidy table: one row per finished cell, rewritten at the
   end of every sweep from all cell files.
 * `sweep.json` -- the spec of the last sweep.
@@ -216,12 +217,32 @@ def run_cell(cell: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
     elif overrides:
         settings = MPPISettings.from_dict({"backend": spec.backend, "samples": spec.samples, **overrides,
                                            "seed": cell["seed"]})  # the cell's seed, whatever overrides say
-    s = run_closed_loop(scenario, controller, spec.backend, cell["seed"], spec.samples, spec.plant,
-                        spec.latency, settings=settings, faults=spec.faults, actuation=spec.actuation,
-                        task=spec.task).summary
+    result = run_closed_loop(scenario, controller, spec.backend, cell["seed"], spec.samples, spec.plant,
+                             spec.latency, settings=settings, faults=spec.faults, actuation=spec.actuation,
+                             task=spec.task)
+    s = result.summary
     s["settings_overrides"] = overrides
     return {**cell, **flatten_summary(s), **_host(), "started_utc": _utc(t0), "wall_s": time.time() - t0,
-            "summary": s}
+            "summary": s, "track": compact_track(result.trace)}
+
+
+#: the trace channels a cell keeps for the campaign figures, with their rounding (decimals); plus each mode's
+#: share of the weight, w_<mode>, to 3 decimals
+TRACK_CHANNELS = {"t_s": 3, "x_m": 2, "y_m": 2, "vx_mps": 2, "vy_mps": 2, "modes_active": 0}
+#: keys of a cell file that are not columns of the table
+NOT_COLUMNS = ("summary", "track")
+
+
+def compact_track(trace: dict[str, Any]) -> dict[str, list[float]]:
+    """The 20 Hz trace's channels of `TRACK_CHANNELS` and the mode shares, rounded (about 15 kB of JSON
+    for a 10 s run): what `scenarios.campaign_figures` draws. Channels a trace lacks are left out."""
+    import numpy as np
+
+    from mmppi.modes import MODES
+
+    channels = {**TRACK_CHANNELS, **{f"w_{m}": 3 for m in MODES}}
+    return {key: np.round(np.asarray(trace[key], dtype=float), digits).tolist()
+            for key, digits in channels.items() if key in trace}
 
 
 def flatten_summary(s: dict[str, Any]) -> dict[str, Any]:
@@ -305,7 +326,7 @@ def write_table(out_dir: Path, done: dict[str, dict[str, Any]] | None = None) ->
     import pandas as pd
 
     done = done_cells(out_dir) if done is None else done
-    rows = [{k: v for k, v in row.items() if k != "summary"} for row in done.values()]
+    rows = [{k: v for k, v in row.items() if k not in NOT_COLUMNS} for row in done.values()]
     df = pd.DataFrame(rows)
     parquet = out_dir / "runs.parquet"
     tmp = parquet.with_suffix(".parquet.tmp")

@@ -194,6 +194,7 @@ CLI_BAD = [
     (["bench", "--samples", "-3"], "--samples -3"),
     (["run", "curve", "--samples", "4", "--out", "{dir}/s"], "--samples 4"),  # was after the run's header
     (["compare", "occlusion", "--ttc", "1.5", "--out", "{dir}/c"], "not by TTC"),  # was after its folder
+    (["plot-campaign", "{dir}"], "not a campaign folder"),
 ]
 
 

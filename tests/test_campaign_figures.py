@@ -1,0 +1,61 @@
+"""The campaign's tracks and figures: what a cell keeps of its run; one picture of all runs per scenario."""
+
+import json
+import logging
+
+import numpy as np
+import pytest
+
+from scenarios.campaign import run_campaign
+from scenarios.campaign_figures import _has_modes, plot_campaign, plot_campaign_dir
+from scenarios.cli import main
+from scenarios.sweep import compact_track, done_cells
+
+
+def test_a_track_keeps_the_figure_channels_rounded_and_nothing_else():
+    trace = {"t_s": np.array([0.0, 0.05]), "x_m": np.array([1.23456, 2.0]), "y_m": np.zeros(2),
+             "vx_mps": np.array([27.777, 27.7]), "vy_mps": np.zeros(2), "w_prior": np.array([1.0, 0.12345]),
+             "w_brake": np.array([0.0, 0.87655]), "psi_rad": np.zeros(2)}
+    track = compact_track(trace)
+    assert track["x_m"] == [1.23, 2.0] and track["vx_mps"] == [27.78, 27.7]
+    assert track["w_prior"] == [1.0, 0.123] and track["w_brake"] == [0.0, 0.877]
+    assert "psi_rad" not in track and "w_accel" not in track  # not a figure channel; absent stays absent
+    json.dumps(track)  # plain lists of floats
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    out = tmp_path_factory.mktemp("campaign")
+    rows = run_campaign(out, ("dlc-ttc2.0",), ("mmppi", "mppi"), seeds=1, samples=64)
+    return out, rows
+
+
+def test_a_campaign_keeps_each_runs_track_and_draws_every_run(campaign):
+    out, rows = campaign
+    cells = list(done_cells(out / "sweep").values())
+    assert len(cells) == 2
+    for cell in cells:
+        track = cell["track"]
+        n = len(track["t_s"])
+        assert n > 50 and all(len(v) == n for v in track.values())
+        assert track["t_s"][-1] == pytest.approx(cell["summary"]["sim_time_s"], abs=0.06)
+    by_ctl = {c["controller"]: c for c in cells}
+    assert _has_modes([by_ctl["mmppi"]]) and not _has_modes([by_ctl["mppi"]])  # the baseline has no modes
+    assert (out / "dlc-ttc2.0" / "campaign.png").stat().st_size > 10_000
+    header = (out / "sweep" / "runs.csv").read_text().splitlines()[0].split(",")
+    assert "track" not in header and "summary" not in header  # the table stays one row of scalars per run
+
+
+def test_plot_campaign_redraws_and_says_what_it_cannot_draw(campaign, tmp_path, caplog):
+    out, _ = campaign
+    figure = out / "dlc-ttc2.0" / "campaign.png"
+    figure.unlink()
+    assert main(["plot-campaign", str(out)]) == 0 and figure.exists()
+    cells = list(done_cells(out / "sweep").values())
+    old = {k: v for k, v in cells[0].items() if k != "track"}  # a cell written before tracks were kept
+    with caplog.at_level(logging.WARNING, logger="mmppi"):
+        written = plot_campaign([old, cells[1]], tmp_path)
+    assert "1 of 2 runs have no track" in caplog.text and len(written) == 1
+    with pytest.raises(ValueError, match="not a campaign folder"):
+        plot_campaign_dir(tmp_path / "nothing")
+    assert main(["plot-campaign", str(tmp_path / "nothing")]) == 2
