@@ -33,14 +33,15 @@ BAND_PERCENTILES = (10.0, 90.0)
 
 
 def tracked_runs(cells: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
-    """The cells with a track, grouped by scenario (cells without one are counted in a warning)."""
+    """The cells with a track, grouped by their scenario as the campaign named it (a built-in name or a
+    file's path); cells without a track are counted in a warning."""
     by_scenario: dict[str, list[dict[str, Any]]] = {}
     missing = 0
     for cell in cells:
         if not cell.get("track") or "summary" not in cell:
             missing += 1
             continue
-        by_scenario.setdefault(cell["summary"]["scenario"], []).append(cell)
+        by_scenario.setdefault(cell["scenario"], []).append(cell)
     if missing:
         log.warning(f"campaign figures: {missing} of {len(cells)} runs have no track (written before tracks "
                     f"were kept) and are not drawn; rerun them in a fresh folder to draw them")
@@ -52,8 +53,13 @@ def plot_campaign(cells: list[dict[str, Any]], out_dir: Path) -> list[Path]:
     if not cells:
         raise ValueError(f"{out_dir}: no finished runs to draw (run `mmppi campaign --out {out_dir}` first)")
     written = []
-    for name, runs in tracked_runs(cells).items():
-        written.append(plot_scenario_runs(runs, catalog.load(name), out_dir / name / "campaign.png"))
+    for ref, runs in tracked_runs(cells).items():
+        try:
+            scenario = catalog.load(ref)
+        except ValueError as err:  # a scenario file given by a path relative to another folder, or moved
+            log.warning(f"campaign figures: {err}; its {len(runs)} runs are not drawn")
+            continue
+        written.append(plot_scenario_runs(runs, scenario, out_dir / scenario.name / "campaign.png"))
     return written
 
 

@@ -56,6 +56,10 @@ def test_plot_campaign_redraws_and_says_what_it_cannot_draw(campaign, tmp_path, 
     with caplog.at_level(logging.WARNING, logger="mmppi"):
         written = plot_campaign([old, cells[1]], tmp_path)
     assert "1 of 2 runs have no track" in caplog.text and len(written) == 1
+    moved = {**cells[1], "scenario": str(tmp_path / "moved.toml")}  # a scenario file no longer there
+    with caplog.at_level(logging.WARNING, logger="mmppi"):
+        assert plot_campaign([moved], tmp_path) == []
+    assert "moved.toml: no such scenario file; its 1 runs are not drawn" in caplog.text
     with pytest.raises(ValueError, match="not a campaign folder"):
         plot_campaign_dir(tmp_path / "nothing")
     assert main(["plot-campaign", str(tmp_path / "nothing")]) == 2
