@@ -1,4 +1,5 @@
-"""Shared fixtures for the codegen tests: a toy single-track vehicle step and a per-test random generator.
+"""Shared fixtures: for the codegen tests a toy single-track vehicle step and a per-test random generator;
+for the tests of tools/, the tool's module loaded by path (`load_tool`).
 
 The toy step only exercises codegen with a realistic mix of operations; it is not the project's vehicle
 model (that lives in ``model/``) and nothing outside the tests should depend on it.
@@ -6,10 +7,23 @@ model (that lives in ``model/``) and nothing outside the tests should depend on 
 
 from __future__ import annotations
 
+import importlib.util
 import secrets
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+ROOT = Path(__file__).parents[1]
+
+
+def load_tool(name: str):
+    """The module of `tools/<name>.py` (tools/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
 
 #: Toy step dimensions: state, input, parameters.
 TOY_NX, TOY_NU, TOY_NP = 9, 2, 60

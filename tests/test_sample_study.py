@@ -1,19 +1,12 @@
 """tools/sample_study.py: its variant syntax, how it names a run's end, its table and its figure."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).parents[1]
+from conftest import load_tool
 
 
 @pytest.fixture(scope="module")
 def study():
-    spec = importlib.util.spec_from_file_location("sample_study", ROOT / "tools" / "sample_study.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_tool("sample_study")
 
 
 def _run(scenario, controller, success, **kw):
