@@ -4,7 +4,8 @@ A campaign's cell files (`OUT/sweep/cells/*.json`) keep a compact 20 Hz track of
 (`scenarios.sweep.compact_track`). Per scenario this draws, from all of them:
 
 * the road, the obstacles (a moving one once a second, fading in, along its dotted track) and each run's
-  path, one colour per controller; a failed run's path is dashed and ends in a cross;
+  path, one colour per controller; a failed run's path is dashed, with a cross where it first collided,
+  left the road or lost control (at its end if none of these: a time-out);
 * speed [km/h] over X [m], with the obstacles' initial X positions dotted;
 * for each controller with extra modes: each mode's share of the weight over time, the median over the seeds
   and the band between the 10th and 90th percentile.
@@ -110,14 +111,14 @@ def plot_scenario_runs(runs: list[dict[str, Any]], scenario: Any, path: Path) ->
             speed_kmh = 3.6 * np.hypot(tr["vx_mps"], tr["vy_mps"])
             ax_speed.plot(tr["x_m"], speed_kmh, label=label, **style)
             if failed:
-                ax_path.plot(tr["x_m"][-1], tr["y_m"][-1], "x", color=colour, ms=7, mew=2)
+                ax_path.plot(*failure_point(run), "x", color=colour, ms=7, mew=2)
     y_lo = min(min(r["track"]["y_m"]) for r in runs) - 6.0
     y_hi = max(max(r["track"]["y_m"]) for r in runs) + 6.0
     lo, hi = ax_path.get_ylim()
     ax_path.set_ylim(max(lo, y_lo), min(hi, y_hi))  # occluders far off the road would squash the paths
     seeds = sorted({r["seed"] for r in runs})
     ax_path.set(xlabel="X [m]", ylabel="Y [m]",
-                title=f"{scenario.name}: every run, seeds {seeds[0]}-{seeds[-1]} (dashed, x: failed)")
+                title=f"{scenario.name}: every run, seeds {seeds[0]}-{seeds[-1]} (dashed: failed, x: where)")
     ax_path.legend(fontsize=8, loc="upper left")
     for ob in scenario.obstacles:
         ax_speed.axvline(float(ob.centre(0.0)[0]), color="0.4", ls=":", lw=1.0)
@@ -128,6 +129,21 @@ def plot_scenario_runs(runs: list[dict[str, Any]], scenario: Any, path: Path) ->
         _plot_mode_shares(ax, by_ctl[ctl], ctl)
     fig.tight_layout()
     return _save(fig, path)
+
+
+#: the events that mark where a failed run failed, the first of them in time
+FAILURE_EVENTS = ("collision_s", "off_road_s", "loss_of_control_s")
+
+
+def failure_point(run: dict[str, Any]) -> tuple[float, float]:
+    """Where a failed run first collided, left the road or lost control (the track interpolated at that
+    time); where it ended when none of these happened (a time-out, a stop that does not count)."""
+    tr, events = run["track"], run["summary"].get("events") or {}
+    times = [float(events[k]) for k in FAILURE_EVENTS if isinstance(events.get(k), int | float)]
+    if not times:
+        return tr["x_m"][-1], tr["y_m"][-1]
+    t = min(times)
+    return float(np.interp(t, tr["t_s"], tr["x_m"])), float(np.interp(t, tr["t_s"], tr["y_m"]))
 
 
 def draw_obstacle_motion(ax: Any, scenario: Any, t_end_s: float) -> None:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from scenarios.campaign import run_campaign
-from scenarios.campaign_figures import _has_modes, plot_campaign, plot_campaign_dir
+from scenarios.campaign_figures import _has_modes, failure_point, plot_campaign, plot_campaign_dir
 from scenarios.cli import main
 from scenarios.sweep import compact_track, done_cells
 
@@ -21,6 +21,13 @@ def test_a_track_keeps_the_figure_channels_rounded_and_nothing_else():
     assert track["w_prior"] == [1.0, 0.123] and track["w_brake"] == [0.0, 0.877]
     assert "psi_rad" not in track and "w_accel" not in track  # not a figure channel; absent stays absent
     json.dumps(track)  # plain lists of floats
+
+
+def test_a_failed_run_is_marked_where_it_first_failed():
+    track = {"t_s": [0.0, 1.0, 2.0, 3.0], "x_m": [0.0, 10.0, 20.0, 30.0], "y_m": [0.0, 1.0, 2.0, 3.0]}
+    run = {"track": track, "summary": {"events": {"reveal_s": 0.5, "off_road_s": 2.5, "collision_s": 1.5}}}
+    assert failure_point(run) == (15.0, 1.5)  # the collision, the earlier of the two
+    assert failure_point({"track": track, "summary": {"events": {"reveal_s": 0.5}}}) == (30.0, 3.0)  # timeout
 
 
 @pytest.fixture(scope="module")
