@@ -29,6 +29,8 @@ from scenarios.figures import CONTROLLER_COLOURS, MODE_COLOURS, _plt, _save, dra
 
 log = logging.getLogger("mmppi")
 
+#: the path panel shows the road and this much beside it [m]
+ROAD_MARGIN_M = 4.0
 #: percentiles of the band around the median mode share
 BAND_PERCENTILES = (10.0, 90.0)
 
@@ -112,10 +114,13 @@ def plot_scenario_runs(runs: list[dict[str, Any]], scenario: Any, path: Path) ->
             ax_speed.plot(tr["x_m"], speed_kmh, label=label, **style)
             if failed:
                 ax_path.plot(*failure_point(run), "x", color=colour, ms=7, mew=2)
-    y_lo = min(min(r["track"]["y_m"]) for r in runs) - 6.0
-    y_hi = max(max(r["track"]["y_m"]) for r in runs) + 6.0
+    # the road and ROAD_MARGIN_M beside it: a run that slid far off (its cross marks where it left) or an
+    # occluder tens of metres away would otherwise squash the road into a sliver
+    edges_y = np.concatenate([scenario.path.edge_polyline(np.linspace(0.0, x_hi, 200), off)[1]
+                              for off in (scenario.path.left_edge_m, scenario.path.right_edge_m)])
     lo, hi = ax_path.get_ylim()
-    ax_path.set_ylim(max(lo, y_lo), min(hi, y_hi))  # occluders far off the road would squash the paths
+    road_lo, road_hi = float(edges_y.min()) - ROAD_MARGIN_M, float(edges_y.max()) + ROAD_MARGIN_M
+    ax_path.set_ylim(max(lo, road_lo), min(hi, road_hi))
     seeds = sorted({r["seed"] for r in runs})
     ax_path.set(xlabel="X [m]", ylabel="Y [m]",
                 title=f"{scenario.name}: every run, seeds {seeds[0]}-{seeds[-1]} (dashed: failed, x: where)")

@@ -10,9 +10,10 @@ run it compares the outcome (success, how it ended, collision, off road, loss of
 exactly: the closed loop is deterministic for a given seed (without `--latency`), so the same code on the
 same machine gives the same numbers to the last bit. Solve times are wall times and are not compared.
 
-Prints how many runs are identical, every run whose outcome changed, the largest difference of each
-metric, and the successes per scenario and controller on both sides. Exit status 0 when every matched run
-is identical, 1 when any differs, 2 for bad input (a folder without a table, nothing to match).
+Prints how many runs are identical, each changed run (the first 30) with the fields that changed, marked
+OUTCOME where its success changed, the largest difference of each metric and the successes per scenario
+and controller on both sides. Exit status 0 when every matched run is identical, 1 when any differs, 2 for
+bad input (a folder without a table, nothing to match).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import pandas as pd
 
 KEY = ["scenario", "controller", "seed", "ttc_used_s", "mu_used", "speed_used_mps"]
 OUTCOME = ["success", "end", "collision", "off_road", "loss_of_control"]
+#: changed runs listed one by one, at most
+MAX_LISTED = 30
 METRICS = ["min_clearance_m", "max_abs_sideslip_deg", "final_speed_mps", "speed_at_first_obstacle_mps",
            "sim_time_s", "mode_share_max_brake", "modes_active_steps"]
 
@@ -37,6 +40,10 @@ def load_runs(folder: Path) -> pd.DataFrame:
     raise ValueError(f"{folder}: no sweep/runs.csv or runs.csv (not a campaign or sweep folder)")
 
 
+def _show(value) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
 def compare(old: pd.DataFrame, new: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, float], list[str]]:
     """(the matched runs with a `changed` column, the largest |difference| per metric, report lines)."""
     for name, df in (("old", old), ("new", new)):
@@ -46,28 +53,29 @@ def compare(old: pd.DataFrame, new: pd.DataFrame) -> tuple[pd.DataFrame, dict[st
     m = new.merge(old, on=KEY, suffixes=("_new", "_old"))
     if m.empty:
         raise ValueError("no run of one side matches a run of the other (scenario, controller, seed, axes)")
-    changed = pd.Series(False, index=m.index)
-    largest = {}
-    for col in OUTCOME:
-        if f"{col}_new" in m:
-            a, b = m[f"{col}_new"], m[f"{col}_old"]
-            changed |= ~((a == b) | (a.isna() & b.isna()))
-    for col in METRICS:
+    largest, differs = {}, {}
+    for col in OUTCOME + METRICS:
         if f"{col}_new" not in m:
             continue
-        a, b = m[f"{col}_new"].astype(float), m[f"{col}_old"].astype(float)
-        same = (a == b) | (a.isna() & b.isna())
-        changed |= ~same
-        diff = (a - b).abs()
-        largest[col] = float(diff.max()) if diff.notna().any() else 0.0
+        a, b = m[f"{col}_new"], m[f"{col}_old"]
+        if col in METRICS:
+            a, b = a.astype(float), b.astype(float)
+            diff = (a - b).abs()
+            largest[col] = float(diff.max()) if diff.notna().any() else 0.0
+        differs[col] = ~((a == b) | (a.isna() & b.isna()))
+    changed = pd.concat(differs, axis=1).any(axis=1)
     m = m.assign(changed=changed)
     lines = [f"matched {len(m)} runs (new: {len(new)}, old: {len(old)}); identical: {int((~changed).sum())}, "
              f"changed: {int(changed.sum())}"]
-    flipped = m[m["success_new"] != m["success_old"]]
-    for _, r in flipped.iterrows():
-        lines.append(f"  outcome changed: {r['scenario']} {r['controller']} seed {r['seed']}: "
+    for i, r in m[changed].head(MAX_LISTED).iterrows():
+        what = "OUTCOME " if r["success_new"] != r["success_old"] else ""
+        fields = ", ".join(f"{c} {_show(r[f'{c}_old'])} -> {_show(r[f'{c}_new'])}"
+                           for c, d in differs.items() if d[i])
+        lines.append(f"  {what}changed: {r['scenario']} {r['controller']} seed {r['seed']}: "
                      f"{'success' if r['success_old'] else 'FAIL'} ({r['end_old']}) -> "
-                     f"{'success' if r['success_new'] else 'FAIL'} ({r['end_new']})")
+                     f"{'success' if r['success_new'] else 'FAIL'} ({r['end_new']}); {fields}")
+    if changed.sum() > MAX_LISTED:
+        lines.append(f"  ... and {int(changed.sum()) - MAX_LISTED} more")
     lines.append("largest |difference| per metric: " + ", ".join(f"{k} {v:.3g}" for k, v in largest.items()))
     counts = m.groupby(["scenario", "controller"]).agg(
         runs=("seed", "size"), success_old=("success_old", "sum"), success_new=("success_new", "sum"))
