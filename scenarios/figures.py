@@ -21,7 +21,8 @@ def _metres(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2f} m"
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -67,7 +68,7 @@ def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[
 
 def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
     """Reveal / closest approach / end: road, obstacles, executed path, plan and sampled rollouts by mode."""
-    plt = _plt()
+    plt = pyplot()
     steps = snapshot_steps(result, scenario)
     tr = result.trace
     fig, axes = plt.subplots(len(steps), 1, figsize=(12, 2.6 * len(steps)), squeeze=False)
@@ -100,13 +101,13 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
     fig.suptitle(f"{s['scenario']} - {s['controller']}: {'success' if s['success'] else 'FAIL'} "
                  f"({s['end']}), min clearance {_metres(s['min_clearance_m'])}", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_timeseries(results: list[RunResult], path: Path) -> Path:
     """Speed, steering, ax, sideslip, yaw rate, friction usage, the mode shares of the multi-modal runs and
     the effective sample size over time."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(4, 2, figsize=(12, 10.5), sharex=True)
     panels = [("vx_mps", 3.6, "speed [km/h]"), ("steer_rad", np.degrees(1.0), "road-wheel steer [deg]"),
               ("ax_mps2", 1.0, "a_x [m/s^2]"), ("sideslip_rad", np.degrees(1.0), "sideslip [deg]"),
@@ -152,12 +153,12 @@ def plot_timeseries(results: list[RunResult], path: Path) -> Path:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"{results[0].summary['scenario']} (dotted: obstacle revealed)", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Path:
     """Executed paths of several controllers in one road picture, plus their mode weights."""
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(12, 6.5))
     ax = fig.add_subplot(2, 1, 1)
     x_hi = max(float(r.trace["x_m"].max()) for r in results) + 10
@@ -194,7 +195,7 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
         ax2.set(xlabel="t [s]", ylabel="MMPPI mode share of the weight", ylim=(-0.05, 1.05))
         ax2.legend(fontsize=8, ncol=3)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_optimality(results: list[RunResult], path: Path) -> Path | None:
@@ -203,7 +204,7 @@ def plot_optimality(results: list[RunResult], path: Path) -> Path | None:
     checked = [r for r in results if "nlp_optimum" in r.trace]
     if not checked:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, (ax, ax_gap) = plt.subplots(2, 1, figsize=(12, 6.5), sharex=True)
     for res in checked:
         tr, s = res.trace, res.summary
@@ -226,10 +227,11 @@ def plot_optimality(results: list[RunResult], path: Path) -> Path | None:
     ax_gap.set(xlabel="t [s]", ylabel="gap (J_plan - J_nlp) / max(|J_nlp|, 1) [%]", yscale="symlog")
     ax_gap.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
+    """Write `fig` to `path` (folders made) at the figures' resolution and close it."""
     import matplotlib.pyplot as plt
 
     path.parent.mkdir(parents=True, exist_ok=True)

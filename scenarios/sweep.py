@@ -228,7 +228,7 @@ def run_cell(cell: dict[str, Any], spec: SweepSpec) -> dict[str, Any]:
 
 #: the trace channels a cell keeps for the campaign figures, with their rounding (decimals); plus each mode's
 #: share of the weight, w_<mode>, to 3 decimals
-TRACK_CHANNELS = {"t_s": 3, "x_m": 2, "y_m": 2, "vx_mps": 2, "vy_mps": 2, "modes_active": 0}
+TRACK_CHANNELS = {"t_s": 3, "x_m": 2, "y_m": 2, "vx_mps": 2, "vy_mps": 2}
 #: keys of a cell file that are not columns of the table
 NOT_COLUMNS = ("summary", "track")
 

@@ -2,6 +2,7 @@
 
 import json
 import logging
+import shutil
 
 import numpy as np
 import pytest
@@ -70,3 +71,26 @@ def test_plot_campaign_redraws_and_says_what_it_cannot_draw(campaign, tmp_path, 
     with pytest.raises(ValueError, match="not a campaign folder"):
         plot_campaign_dir(tmp_path / "nothing")
     assert main(["plot-campaign", str(tmp_path / "nothing")]) == 2
+
+
+def test_plot_campaign_draws_the_campaign_of_its_table_only(campaign, tmp_path, caplog, monkeypatch):
+    out, _ = campaign
+    folder = tmp_path / "c"
+    shutil.copytree(out, folder)
+    cells = done_cells(folder / "sweep")
+    foreign = {**next(iter(cells.values())), "cell_id": "0" * 16, "seed": 7}  # another grid's cell
+    (folder / "sweep" / "cells" / f"{'0' * 16}.json").write_text(json.dumps(foreign))
+    drawn = []
+    import scenarios.campaign_figures as cf
+
+    monkeypatch.setattr(cf, "plot_scenario_runs", lambda runs, scenario, path: drawn.extend(runs) or path)
+    with caplog.at_level(logging.WARNING, logger="mmppi"):
+        plot_campaign_dir(folder)
+    assert sorted(r["cell_id"] for r in drawn) == sorted(cells)  # never the foreign one
+    assert "1 cell files" in caplog.text and "are not drawn" in caplog.text
+    for path in (folder / "sweep" / "cells").glob("*.json"):  # cells from before tracks were kept
+        row = json.loads(path.read_text())
+        row.pop("track")
+        path.write_text(json.dumps(row))
+    with pytest.raises(ValueError, match="no figure written"):
+        plot_campaign_dir(folder)

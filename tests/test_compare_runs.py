@@ -42,17 +42,26 @@ def test_identical_runs_exit_0_and_solve_times_are_not_compared(tool, tmp_path, 
 
 def test_a_changed_metric_or_outcome_is_found_and_named(tool, tmp_path, capsys):
     changed = _runs({(1, "min_clearance_m"): 1.2100001})  # the last bits count
-    m, largest, lines = tool.compare(_runs(), changed)
+    m, _, largest, lines = tool.compare(_runs(), changed)
     assert m["changed"].tolist() == [False, True, False] and largest["min_clearance_m"] > 0
-    assert any("changed: dlc-ttc2.0 mmppi seed 1" in line and "min_clearance_m 1.21 -> 1.21" in line
-               for line in lines)
+    assert any("changed: dlc-ttc2.0 mmppi seed 1" in line and "min_clearance_m 1.21 -> 1.2100001" in line
+               for line in lines)  # exactly, where 4 digits would print the two alike
     flipped = _runs({(2, "success"): False, (2, "end"): "collision", (2, "collision"): True})
     old_dir, new_dir = _folder(tmp_path, "old", _runs()), _folder(tmp_path, "new", flipped)
     assert tool.main([str(old_dir), str(new_dir)]) == 1
     out = capsys.readouterr().out
     assert "changed: 1" in out
     assert "OUTCOME changed: dlc-ttc2.0 mmppi seed 2: success (goal) -> FAIL (collision)" in out
-    assert "end goal -> collision, collision False -> True" in out
+    assert "collision False -> True" in out and "end 'goal' -> 'collision'" in out
+
+
+def test_a_new_run_without_an_old_one_is_not_identical(tool, tmp_path, capsys):
+    old_dir = _folder(tmp_path, "old", _runs().iloc[:2])  # lost seed 2
+    new_dir = _folder(tmp_path, "new", _runs())
+    assert tool.main([str(old_dir), str(new_dir)]) == 1
+    out = capsys.readouterr().out
+    assert "without an old run: 1" in out and "no old run: dlc-ttc2.0 mmppi seed 2" in out
+    assert tool.main([str(new_dir), str(old_dir)]) == 0  # the old side may hold more runs
 
 
 def test_bad_folders_and_nothing_to_match_are_refused(tool, tmp_path, capsys):
