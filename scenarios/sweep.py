@@ -234,7 +234,7 @@ NOT_COLUMNS = ("summary", "track")
 
 
 def compact_track(trace: dict[str, Any]) -> dict[str, list[float]]:
-    """The 20 Hz trace's channels of `TRACK_CHANNELS` and the mode shares, rounded (about 15 kB of JSON
+    """The 20 Hz trace's channels of `TRACK_CHANNELS` and the mode shares, rounded (about 12 kB of JSON
     for a 10 s run): what `scenarios.campaign_figures` draws. Channels a trace lacks are left out."""
     import numpy as np
 
