@@ -136,12 +136,13 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_setti
     """Each controller on the scenario; `nlp_settings` (`NLPSettings`) for "nlp", `mppi_settings`
     (`MPPISettings`) for the sampling ones; `optimality`: the sampling controllers' plans scored against
     the NLP optimum at every step (`scenarios.optimality`)."""
-    scenario = catalog.load(scenario_name).with_overrides(kwargs.pop("mu", None), kwargs.pop("ttc_s", None),
-                                                          kwargs.pop("speed_mps", None))
+    # the overrides as given, not the scenario's resolved values: a TTC passed on to a scenario that is not
+    # revealed by TTC (occlusion) is refused (`Scenario.with_overrides`)
+    overrides = {key: kwargs.pop(key, None) for key in ("mu", "ttc_s", "speed_mps")}
+    scenario = catalog.load(scenario_name).with_overrides(*overrides.values())
     results = []
     for name in controllers:
-        res = run_one(scenario_name, name, out_dir=out_dir / name, mu=scenario.mu,
-                      ttc_s=scenario.reveal_ttc_s, speed_mps=scenario.speed_mps,
+        res = run_one(scenario_name, name, out_dir=out_dir / name, **overrides,
                       settings=nlp_settings if name == "nlp" else mppi_settings, optimality=optimality,
                       **kwargs)
         results.append(res)

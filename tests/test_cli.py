@@ -35,6 +35,15 @@ def test_run_and_compare_write_their_files(tmp_path, capsys):
     assert "->" in capsys.readouterr().out  # the result line of each run is printed
 
 
+def test_compare_runs_a_scenario_not_revealed_by_ttc(tmp_path):
+    # compare used to pass the scenario's own reveal TTC on as an override, which a scenario revealed by
+    # sight refuses: `mmppi compare occlusion`, and so `make demo`, failed
+    out = tmp_path / "cmp"
+    argv = ["-q", "compare", "occlusion", "--controllers", "mppi", "--samples", "64", "--out", str(out)]
+    assert main(argv) == 0
+    assert json.loads((out / "mppi" / "summary.json").read_text())["scenario"] == "occlusion"
+
+
 def test_results_on_stdout_progress_on_stderr_and_quiet_silences_it(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", "curve", "--samples", "64", "--speed", "15", "--out", str(out)]) == 0
