@@ -139,7 +139,7 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_setti
     # the overrides as given, not the scenario's resolved values: a TTC passed on to a scenario that is not
     # revealed by TTC (occlusion) is refused (`Scenario.with_overrides`)
     overrides = {key: kwargs.pop(key, None) for key in ("mu", "ttc_s", "speed_mps")}
-    scenario = catalog.load(scenario_name).with_overrides(*overrides.values())
+    scenario = catalog.load(scenario_name).with_overrides(**overrides)
     results = []
     for name in controllers:
         res = run_one(scenario_name, name, out_dir=out_dir / name, **overrides,

@@ -37,11 +37,15 @@ MAX_LISTED = 30
 
 
 def load_runs(folder: Path) -> pd.DataFrame:
-    """The tidy table of a campaign or sweep folder."""
-    for table in (folder / "sweep" / "runs.csv", folder / "runs.csv"):
-        if table.is_file():
-            return pd.read_csv(table)
-    raise ValueError(f"{folder}: no sweep/runs.csv or runs.csv (not a campaign or sweep folder)")
+    """The tidy table of a campaign folder (its `sweep/`) or a sweep folder (`scenarios.sweep_figures`'s
+    reader)."""
+    from scenarios.sweep_figures import load_table
+
+    try:
+        return load_table(folder / "sweep" if (folder / "sweep").is_dir() else folder)
+    except ValueError:
+        raise ValueError(f"{folder}: no sweep/runs.csv or runs.csv (not a campaign or sweep "
+                         "folder)") from None
 
 
 def _show(old, new) -> str:
@@ -110,12 +114,8 @@ def compare(old: pd.DataFrame, new: pd.DataFrame) -> tuple[pd.DataFrame, pd.Data
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("folders", nargs="+", help="the folder(s) before the change, then the one after it")
-    ap.add_argument("--against", help="the folder after the change (then every positional one is before)")
     args = ap.parse_args(argv)
-    if args.against:
-        old_dirs, new_dir = args.folders, args.against
-    else:
-        old_dirs, new_dir = args.folders[:-1], args.folders[-1]
+    old_dirs, new_dir = args.folders[:-1], args.folders[-1]
     if not old_dirs:
         print("compare_runs: give a folder before the change and one after it", file=sys.stderr)
         return 2
