@@ -36,6 +36,7 @@ from scenarios.actuation import DEFAULT_ACTUATION, Actuation
 from scenarios.catalog import Scenario
 from scenarios.faults import NOISE_STD, Faults
 from scenarios.metrics import StopDetector, clearance_m, path_blocked
+from scenarios.metrics import first_obstacle_s as first_obstacle_s_of
 from scenarios.metrics import off_road as is_off_road
 from scenarios.plant_params import PlantParams
 from scenarios.prediction_params import prediction_vehicle
@@ -199,8 +200,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     act = Actuation(actuation, sim_params if isinstance(sim_params, PlantParams)
                     else plant_params(faults.steer_rate_scale), lim, control_dt_s)
     steps_per_ctrl = round(control_dt_s / PLANT_DT_S)
-    first_obstacle_s = min((path.project(*ob.centre(0.0), ob.centre(0.0)[0]) for ob in scenario.obstacles),
-                           default=math.inf)
+    first_obstacle_s = first_obstacle_s_of(path, scenario.obstacles, scenario.goal_s_m,
+                                          0.5 * body.body_length_m + body.body_centre_ahead_of_cog_m)
     theta = 0.0
     rows: list[list[float]] = []
     plans_xy, rollouts_xy, rollout_modes, selected = [], [], [], []
@@ -294,8 +295,13 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
         if stop.update(st.t_s, speed):
             # a stop ends the run (a success) only before an obstacle that blocks the way; standing still
             # with the way clear is no solution, so the run goes on (to the goal, or to a timeout)
-            if path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, world.obstacles, path, theta,
-                            scenario.goal_s_m, body):
+            # only an obstacle the controller had perceived before the car came to rest can justify the
+            # stop: a car that stops for nothing (a failing controller on its fallback, say) and has an
+            # obstacle in the way later has not stopped *before* it
+            known = [ob for ob in world.obstacles
+                     if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s
+                     <= stop.since_s + 1e-9]
+            if path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, known, path, theta, scenario.goal_s_m, body):
                 end_reason = "stopped"
                 events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
                                                                < first_obstacle_s)

@@ -5,6 +5,8 @@
   *true* shapes; < 0 is a collision.
 * `off_road`: a corner of the true ego body (`VehicleParams.body_corners_m`) beyond a road edge.
 * `StopDetector`: stopped once the speed stays below `STOP_SPEED_MPS` for `STOP_HOLD_S`.
+* `first_obstacle_s`: where along the path the first obstacle ahead stands (stops and speeds "at the
+  first obstacle" refer to it).
 * `path_blocked`: whether an obstacle stands in the ego's lane ahead, i.e. whether a stop is a stop *before
   an obstacle* (a success) or a stop with the way clear (the run goes on; docs/closed_loop.md).
 """
@@ -24,6 +26,8 @@ STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
 #: lateral room [m] on each side of the ego body that `path_blocked` still counts as blocked: a gap
 #: narrower than this beside an obstacle is no way through
 BLOCK_MARGIN_M = 0.5
+#: an obstacle moving away along the path faster than this [m/s] does not block the way (`path_blocked`)
+AWAY_SPEED_MPS = 1.0
 
 
 def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.ndarray, float]:
@@ -44,9 +48,14 @@ def clearance_m(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obs
 def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: float,
              veh: VehicleParams | None = None) -> bool:
     """Whether a corner of the ego body is beyond a road edge (lateral offsets from the path)."""
-    corners = body_corners_world(x, y, psi, veh or VehicleParams())
+    veh = veh or VehicleParams()
+    corners = body_corners_world(x, y, psi, veh)
     s_here = path.project(x, y, s_guess_m)
-    offsets = [path.lateral_offset(cx, cy, s_here) for cx, cy in corners]
+    # each corner against the path normal through its own nearest path point: on a curve the CoG's normal
+    # would misplace a corner by up to half the body length times the heading error of that normal
+    reach_m = 0.5 * veh.body_length_m + abs(veh.body_centre_ahead_of_cog_m) + veh.body_width_m
+    offsets = [path.lateral_offset(cx, cy, path.nearest_s(cx, cy, s_here - reach_m, s_here + reach_m))
+               for cx, cy in corners]
     return max(offsets) > path.left_edge_m or min(offsets) < path.right_edge_m
 
 
@@ -64,7 +73,9 @@ class StopDetector:
     def update(self, t_s: float, speed_mps: float) -> bool:
         if speed_mps < STOP_SPEED_MPS:
             self.since_s = t_s if self.since_s is None else self.since_s
-            self.stopped = t_s - self.since_s >= STOP_HOLD_S
+            # the tolerance: plant time is a float sum of 1 ms steps, so 0.5 s of 20 Hz samples must not
+            # read as 0.4999... and wait a period longer in about half of the runs
+            self.stopped = t_s - self.since_s >= STOP_HOLD_S - 1e-6
         else:
             self.since_s, self.stopped = None, False
         return self.stopped
@@ -75,25 +86,48 @@ def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Ob
                  margin_m: float = BLOCK_MARGIN_M) -> bool:
     """Whether an obstacle, where it is at time t, blocks the way straight ahead along the path.
 
-    The way is the corridor that follows the path at the ego's current lateral offset, from the ego body's
-    rear (an obstacle beside the car counts) to the goal, as wide as the body plus `margin_m` on each side.
-    An obstacle blocks it when its true shape's extent in path coordinates (arc length, lateral offset)
-    overlaps the corridor.
+    The way is the corridor that follows the path at the ego CoG's lateral offset, from the ego body's rear
+    (an obstacle beside the car counts) to the goal, as wide as the body plus `margin_m` on each side. Its
+    width is the body's, not the lateral spread of a yawed body's corners: a car at rest at an angle would
+    otherwise "block" itself on both lanes. An obstacle blocks it when its true shape's extent in path
+    coordinates (arc length, lateral offset) overlaps the corridor, unless it moves away along the path
+    faster than `AWAY_SPEED_MPS` (a lead car driving off leaves the way; a crossing one still blocks).
+    The caller passes only the obstacles that may justify the stop (`closed_loop`: those perceived before
+    the car came to rest).
     """
     corners = body_corners_world(x, y, psi, veh)
     s_ego = path.project(x, y, s_guess_m)
     ego_s = [path.project(cx, cy, s_ego) for cx, cy in corners]
-    ego_d = [path.lateral_offset(cx, cy, si) for (cx, cy), si in zip(corners, ego_s, strict=True)]
-    lo, hi = min(ego_d) - margin_m, max(ego_d) + margin_m
+    d_ego = path.lateral_offset(x, y, s_ego)
+    half_m = 0.5 * veh.body_width_m + margin_m
+    lo, hi = d_ego - half_m, d_ego + half_m
     for ob in obstacles:
         poly = ob.polygon(t_s)
         ob_s = [_arc_length(path, px, py, s_ego, math.hypot(px - x, py - y)) for px, py in poly]
         if max(ob_s) < min(ego_s) or min(ob_s) > goal_s_m:
             continue
+        _, _, psi_path = path.point(float(np.mean(ob_s)))
+        v = ob.velocity(t_s)
+        if float(v[0] * np.cos(psi_path) + v[1] * np.sin(psi_path)) > AWAY_SPEED_MPS:
+            continue
         ob_d = [path.lateral_offset(px, py, si) for (px, py), si in zip(poly, ob_s, strict=True)]
         if max(ob_d) >= lo and min(ob_d) <= hi:
             return True
     return False
+
+
+def first_obstacle_s(path: ReferencePath, obstacles: tuple[Obstacle, ...] | list[Obstacle], goal_s_m: float,
+                     ego_front_s_m: float) -> float:
+    """Arc length [m] of the first obstacle centre (at t = 0) ahead of the ego's front bumper (at
+    `ego_front_s_m`), each projected onto the whole path up to the goal; inf if none lies ahead. An
+    obstacle behind the ego, or beyond the goal, is no "first obstacle"."""
+    ahead = []
+    for ob in obstacles:
+        cx, cy = (float(v) for v in ob.centre(0.0))
+        s_ob = path.nearest_s(cx, cy, 0.0, goal_s_m)
+        if ego_front_s_m < s_ob < goal_s_m:
+            ahead.append(s_ob)
+    return min(ahead, default=math.inf)
 
 
 def _arc_length(path: ReferencePath, x: float, y: float, s_ego_m: float, distance_m: float) -> float:

@@ -110,3 +110,20 @@ def test_a_car_that_drove_off_after_a_clear_way_stop_is_not_stopped_when_the_way
     s = run_closed_loop(scenario, _StopThenDriveOn(), actuation="integrate").summary
     assert s["stopped_clear_s"] is not None and s["final_speed_mps"] > 1.0, s
     assert s["end"] == "timeout" and not s["stopped"] and not s["success"], s
+
+
+@pytest.mark.parametrize("name", ["dlc-ttc2.0", "occlusion"])
+def test_a_controller_that_only_ever_falls_back_never_succeeds(name, monkeypatch):
+    # every step fails, so the braking fallback stops the car long before anything is seen (occlusion: the
+    # cyclists come into view of the stopped car and cross in front of it); that stop avoids nothing
+    # (until 2026-12-18 these runs were successes, "stopped before the first obstacle")
+    from mmppi.controller import MultiModalMPPI
+
+    def fail(self, *args, **kwargs):
+        raise RuntimeError("evaluator broken")
+
+    monkeypatch.setattr(MultiModalMPPI, "_step", fail)
+    with pytest.warns(UserWarning, match="braking fallback"):
+        s = run_closed_loop(catalog.load(name), "mmppi", samples=64).summary
+    assert s["fallback_steps"] > 0 and not s["success"] and s["end"] == "timeout", s
+    assert not s["stopped_before_first_obstacle"]

@@ -1,5 +1,6 @@
 """Metrics on crafted states and traces; scenario-file and plant failures are reported, not raised."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -8,7 +9,16 @@ import pytest
 from model import ReferencePath, VehicleParams
 from scenarios import catalog
 from scenarios.closed_loop import run_closed_loop
-from scenarios.metrics import BLOCK_MARGIN_M, STOP_HOLD_S, StopDetector, clearance_m, off_road, path_blocked
+from scenarios.metrics import (
+    AWAY_SPEED_MPS,
+    BLOCK_MARGIN_M,
+    STOP_HOLD_S,
+    StopDetector,
+    clearance_m,
+    first_obstacle_s,
+    off_road,
+    path_blocked,
+)
 from scenarios.world import Obstacle
 
 VEH = VehicleParams()
@@ -34,6 +44,30 @@ def test_off_road_uses_the_body_corners():
     assert not off_road(50.0, -1.75 + half_w + 0.01, 0.0, path, 50.0)
     assert off_road(50.0, -1.75 + half_w - 0.01, 0.0, path, 50.0)
     assert off_road(50.0, 4.0, 0.5, path, 50.0)  # yawed: a corner pokes out on the left
+
+
+def test_off_road_measures_each_corner_against_its_own_path_normal():
+    # a tight left arc (R = 15 m): the car tangent to the path, its right side 0.05 m inside the right edge
+    # by its own normal; the front-right corner lies 0.10 m beyond it by that corner's own normal, which
+    # the CoG's normal (used until 2026-12-18) put 0.05 m inside
+    path = ReferencePath.from_pieces([(40.0, 1.0 / 15.0)], left_edge_m=5.25, right_edge_m=-1.75)
+    s_cog = 20.0
+    x, y, psi = path.point(s_cog)
+    d = -1.75 + 0.5 * VEH.body_width_m + 0.05
+    xc, yc = x - math.sin(psi) * d, y + math.cos(psi) * d
+    assert off_road(xc, yc, psi, path, s_cog, VEH)
+    assert not off_road(xc, yc, psi, path, s_cog, VEH.replace(body_length_m=1.0))  # short car: inside
+
+
+def test_stop_detector_holds_exactly_half_a_second_of_20_hz_samples():
+    for start_ms in range(0, 2000, 7):  # plant time: a float sum of 1 ms steps
+        t, det, confirmed = 0.0, StopDetector(), None
+        for i in range(4000):
+            if i % 50 == 0 and i >= start_ms and det.update(t, 0.0):
+                confirmed = t - det.since_s
+                break
+            t += 1e-3
+        assert confirmed == pytest.approx(STOP_HOLD_S, abs=1e-6)
 
 
 def test_stop_detector_on_a_crafted_trace():
@@ -71,6 +105,31 @@ def test_path_blocked_only_by_an_obstacle_in_the_corridor_ahead():
     crossing = Obstacle("c", 150.0, -6.0, vy_mps=4.0, start_s=0.0)  # crosses the lane around t = 1.5 s
     assert not blocked(140.0, 0.0, t=0.0, obstacles=(crossing,))
     assert blocked(140.0, 0.0, t=1.5, obstacles=(crossing,))
+
+
+def test_path_blocked_ignores_a_lead_car_driving_away_and_a_yawed_body_s_spread():
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    lead = Obstacle("lead", 150.0, 0.0, length_m=4.5, width_m=1.8, vx_mps=AWAY_SPEED_MPS + 1.0)
+    assert not path_blocked(0.0, 0.0, 0.0, 0.0, [lead], path, 0.0, 300.0, VEH)  # it drives off
+    crawling = dataclasses.replace(lead, vx_mps=0.5 * AWAY_SPEED_MPS)
+    assert path_blocked(0.0, 0.0, 0.0, 0.0, [crawling], path, 0.0, 300.0, VEH)
+    oncoming = dataclasses.replace(lead, vx_mps=-10.0)
+    assert path_blocked(0.0, 0.0, 0.0, 0.0, [oncoming], path, 0.0, 300.0, VEH)
+    box = Obstacle("B", 155.0, 3.5, length_m=1.4, width_m=1.4)  # the left lane
+    # at rest in the right lane, yawed 60 deg: its corners span both lanes, but the way along the path
+    # is the right lane's
+    assert not path_blocked(130.0, 0.0, math.radians(60.0), 0.0, [box], path, 130.0, 175.0, VEH)
+    assert path_blocked(130.0, 3.5, math.radians(60.0), 0.0, [box], path, 130.0, 175.0, VEH)
+
+
+def test_first_obstacle_is_the_first_ahead_of_the_ego_on_any_path():
+    path = ReferencePath.from_pieces([(300.0, 0.0)], x0_m=500.0, y0_m=0.0, psi0_rad=math.pi / 2)
+    ahead = Obstacle("A", 500.0, 100.0)
+    behind = Obstacle("R", 500.0, -30.0)
+    beyond = Obstacle("G", 500.0, 290.0)
+    front_m = 0.5 * VEH.body_length_m
+    assert first_obstacle_s(path, [ahead, behind, beyond], 250.0, front_m) == pytest.approx(100.0, abs=1e-6)
+    assert first_obstacle_s(path, [behind], 250.0, front_m) == math.inf
 
 
 def test_bad_scenario_file_names_file_field_and_value(tmp_path):
