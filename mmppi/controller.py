@@ -400,6 +400,8 @@ class MultiModalMPPI(_SamplingController):
         """The combination sum_m a_m ubar_m unless it is less safe than the safest mode mean by more than
         `guard_tolerance`; then the mode mean with the largest share among the safe enough ones.
         Returns (plan (T, nu), its trajectory, its nominal cost, the replacing mode's name or "")."""
+        if not np.isfinite(ev.safety).any():  # nothing to judge safety by: the step's braking fallback
+            raise FloatingPointError("the combination and every mode mean have a non-finite safety cost")
         order = [0, *(1 + np.argsort(-ev.shares, kind="stable"))]
         finite = np.where(np.isfinite(ev.safety), ev.safety, np.inf)
         pick = next((i for i in order if finite[i] <= finite.min() + self.settings.guard_tolerance), 0)

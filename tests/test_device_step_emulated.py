@@ -127,7 +127,9 @@ def _weights(cost, start, inv_lambda, w, rho_out, ess_out, eta_out):
         c = np.asarray(cost[s:e], float)
         ok = np.isfinite(c)
         rho = c[ok].min() if ok.any() else np.inf
-        wj = np.where(ok, np.exp(-(np.where(ok, c, rho) - rho) * inv_lambda), 0.0) if ok.any() else 0 * c
+        z = np.where(ok, c, rho) - rho
+        with np.errstate(invalid="ignore", over="ignore"):  # as the kernel: z > 0 only (inf lambda^-1)
+            wj = np.where(ok, np.where(z > 0, np.exp(-z * inv_lambda), 1.0), 0.0) if ok.any() else 0 * c
         eta = wj.sum()
         wj = wj / eta if eta > 0 else wj
         w[s:e], rho_out[m], eta_out[m] = wj, rho, eta
@@ -180,7 +182,8 @@ def _shares_blend(grid, rho, eta, lam, means, M, D, S, shares, blend, r_means):
     shares[:] = a / a.sum()
     means = np.asarray(means).reshape(M, D)
     r = r_means.reshape(-1, D)
-    blend[:] = shares @ means
+    use = shares > 0  # as the kernel: a block with share 0 (no finite cost) is left out, NaN mean or not
+    blend[:] = shares[use] @ means[use]
     r[0], r[S] = blend, blend
     r[1:M + 1], r[S + 1:S + M + 1] = means, means
 

@@ -1,6 +1,7 @@
 """The paper's mode combination (one softmax over all samples, each scored by its own mode's cost), its safety
 guard, the encounter latch, the baseline's sampling and the ablations, on crafted costs and states."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -111,6 +112,19 @@ def test_guard_keeps_a_safe_blend():
     ev = ctl.ws.combine(ok, 10.0)
     u, _, _, guard = ctl._guard(ev, ok)
     assert guard == "" and u == pytest.approx(0.5 * (straight + slower))
+
+
+def test_guard_refuses_when_no_candidate_has_a_finite_safety_cost():
+    # all re-rolls non-finite: "inf <= inf + tolerance" must not pass the combination off as safe; the
+    # step falls back to braking, flagged
+    ctl = MultiModalMPPI(SETTINGS, v_ref_mps=25.0)
+    x = ego(25.0)
+    p, _ = ctl.task.params(x, np.zeros((0, 5)))
+    ctl.ws.load(x, p, {})
+    ok = [ModeStats("prior", slice(0, 1), 10.0, 0.0, 1.0, np.zeros((50, 2)))]
+    ev = dataclasses.replace(ctl.ws.combine(ok, 10.0), safety=np.array([np.nan, np.inf]))
+    with pytest.raises(FloatingPointError, match="non-finite safety cost"):
+        ctl._guard(ev, ok)
 
 
 def test_mode_cost_variants_keep_every_safety_term():

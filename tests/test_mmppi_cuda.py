@@ -78,6 +78,31 @@ def test_gpu_mode_weights_match_cpu(cp):
         np.testing.assert_allclose(cp.asnumpy(means[i]), u[:, sl] @ w_ref, rtol=1e-4, atol=1e-5)
 
 
+def test_gpu_weights_at_a_vanishing_temperature_and_a_blend_without_a_failed_block(cp):
+    # lambda = 1e-40: lambda^-1 is inf in float32, and the best sample must still get weight 1, not 0 * inf
+    from mmppi.device_step import DeviceStep
+    from mmppi.weights import GpuModeWeights
+
+    costs = cp.asarray(np.array([3.0, 1.0, 2.0, 5.0], np.float32))
+    u = cp.asarray(np.arange(8, dtype=np.float32).reshape(2, 4))
+    w, rho, _, ess, means = GpuModeWeights("float32")(costs, [2, 2], 1e-40, u)
+    np.testing.assert_array_equal(cp.asnumpy(w), [0.0, 1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(ess, [1.0, 1.0])
+    # shares_blend: block 1 has no finite cost (rho inf) and a NaN mean; the blend is block 0's mean
+    ctl = MultiModalMPPI(MPPISettings(samples=64, backend="cuda"))
+    k = DeviceStep(ctl.ws).k["shares_blend"]
+    M, D, S = 2, 3, 3  # S > M re-roll slots per role, as in the workspace
+    rho = cp.asarray(np.array([1.0, np.inf], np.float32))
+    eta = cp.asarray(np.array([1.0, 0.0], np.float32))
+    lam = cp.asarray(np.array([10.0], np.float32))
+    mean = cp.asarray(np.array([[0.1, 0.2, 0.3], [np.nan, np.nan, np.nan]], np.float32))
+    shares, blend = cp.empty(M, np.float32), cp.empty(D, np.float32)
+    r_means = cp.empty((2 * S + 1, D), np.float32)
+    k((1,), (128,), (rho, eta, lam, mean, np.int32(M), np.int32(D), np.int32(S), shares, blend, r_means))
+    np.testing.assert_array_equal(cp.asnumpy(shares), [1.0, 0.0])
+    np.testing.assert_allclose(cp.asnumpy(blend), [0.1, 0.2, 0.3])
+
+
 def test_fast_math_rollout_and_controller(cp):
     """Opt-in NVRTC fast math: float32 rollout costs stay within 1e-3 of the exact float32 kernel."""
     from mmppi.evaluator import rollout_evaluator

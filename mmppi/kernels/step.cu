@@ -107,7 +107,8 @@ extern "C" __global__ void shares_blend(const REAL *__restrict__ rho, const REAL
         float la[32], top = -inf;
         for (int m = 0; m < M; ++m) {
             float r = (float)rho[m], e = (float)eta[m];
-            la[m] = (isfinite(r) && e > 0.0f) ? logf(e) - (r - lo) / (float)lambda[0] : -inf;
+            // r > lo only: a lambda below float's range reads as 0, and 0 / 0 would be NaN
+            la[m] = (isfinite(r) && e > 0.0f) ? logf(e) - (r > lo ? (r - lo) / (float)lambda[0] : 0.0f) : -inf;
             top = fmaxf(top, la[m]);
         }
         float sum = 0.0f;
@@ -119,7 +120,9 @@ extern "C" __global__ void shares_blend(const REAL *__restrict__ rho, const REAL
         float b = 0.0f;
         for (int m = 0; m < M; ++m) {
             REAL u = means[(long)m * D + d];
-            b += a[m] * (float)u;
+            // a block without a finite cost has share 0 and a mean of no meaning (NaN, say): 0 * NaN would
+            // spoil the blend, so it is left out, as the host's combine leaves it out
+            if (a[m] > 0.0f) b += a[m] * (float)u;
             r_means[(long)(1 + m) * D + d] = u;
             r_means[(long)(S + 1 + m) * D + d] = u;
         }

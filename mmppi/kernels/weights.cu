@@ -36,7 +36,9 @@ __device__ void mode_weights_body(const REAL *__restrict__ cost, const int *__re
     float sum = 0.0f;
     for (int j = s + threadIdx.x; j < e; j += blockDim.x) {
         float c = (float)cost[j];
-        float wj = (isfinite(c) && isfinite(rho)) ? expf(-(c - rho) * inv_lambda) : 0.0f;
+        // z > 0 only: at the minimum 0 * inv_lambda would be NaN where a tiny lambda made inv_lambda inf
+        const float z = c - rho;
+        float wj = (isfinite(c) && isfinite(rho)) ? (z > 0.0f ? expf(-z * inv_lambda) : 1.0f) : 0.0f;
         w[j] = (REAL)wj;
         sum += wj;
     }
