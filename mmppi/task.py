@@ -28,6 +28,10 @@ class ControllerTask:
         if not np.isfinite(self.v_ref_mps):
             raise ValueError(f"v_ref_mps = {v_ref_mps!r}: must be finite")
         self.dt_s = dt_s
+        if len(self.path.segments) > n_path_segments:  # found now, not in every step's fallback
+            n = len(self.path.segments)
+            raise ValueError(f"the reference path has {n} pieces but the controller has n_path_segments = "
+                             f"{n_path_segments} slots (raise it, e.g. --setting n_path_segments={n})")
         self.layout = ParamLayout(n_obstacles=n_obstacles, n_path_segments=n_path_segments)
         self.rate_limits = np.zeros(NU)
         self.rate_limits[Input.DELTA_RATE] = self.limits.max_steer_rate_radps

@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import math
 import tomllib
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,6 @@ from typing import Any
 
 import numpy as np
 
-from mmppi.settings import ControllerSettings
 from model.params import VehicleParams
 from model.path import ReferencePath
 from scenarios.faults import Faults
@@ -34,6 +34,7 @@ from scenarios.world import REVEAL_KINDS, Obstacle, Perception
 
 DATA_DIR = Path(__file__).with_name("data")
 MAX_DURATION_S = 600.0  # a typo should not ask for hours of simulation
+MAX_SPEED_MPS = 70.0  # 252 km/h: beyond it the plant's tyres and aerodynamics are no longer a car's
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,11 @@ class Scenario:
             changes["reveal_ttc_s"] = REVEAL["ttc_s"].check(ttc_s, "--ttc")
         if speed_mps is not None:
             changes["speed_mps"] = SCENARIO["speed_mps"].check(speed_mps, "--speed")
+            if changes["speed_mps"] < self.speed_mps:
+                # a slower start needs proportionally longer to the goal: the file's duration is sized for
+                # its own speed (docs/closed_loop.md: a slow but safe run must not time out)
+                changes["duration_s"] = min(self.duration_s * self.speed_mps / changes["speed_mps"],
+                                            MAX_DURATION_S)
         return dataclasses.replace(self, **changes)
 
 
@@ -260,12 +266,8 @@ def _road_rules(road: dict, where: str) -> None:
     left, right = road["left_edge_m"], road["right_edge_m"]
     if not left > right:
         raise ValueError(f"{where}.left_edge_m = {left!r}: must be > {where}.right_edge_m = {right!r}")
-    # one path segment per piece; the prediction model has a fixed number of segment slots
-    slots = ControllerSettings().n_path_segments
-    pieces = road["pieces"]
-    if len(pieces) > slots:
-        raise ValueError(f"{where}.pieces = {pieces!r}: {len(pieces)} pieces, but the prediction model has "
-                         f"only {slots} path-segment slots (ControllerSettings.n_path_segments)")
+    # one path segment per piece; the controller checks them against its own n_path_segments slots (a
+    # setting: the file cannot know it)
 
 
 def _unique_names(items: list[dict], where: str) -> None:
@@ -322,7 +324,7 @@ SCENARIO = {
     "name": Key(text, ""),  # empty: the file's stem
     "description": Key(text, ""),
     "mu": Key(number(gt=0, le=3)),
-    "speed_mps": Key(number(gt=0)),
+    "speed_mps": Key(number(gt=0, le=MAX_SPEED_MPS)),
     "duration_s": Key(number(gt=0, le=MAX_DURATION_S), 10.0),
     "goal_s_m": Key(number(gt=0, allow_inf=True), math.inf),  # inf: no goal
     "ego_y_m": Key(number(), 0.0),
@@ -336,6 +338,26 @@ SCENARIO = {
 }
 
 
+def _occluders_on_road(ref: ReferencePath, occluders: tuple[np.ndarray, ...], length_m: float) -> list[int]:
+    """Indices of the occluder polygons with a point of their outline between the road edges, along the
+    first `length_m` of the path (the outline sampled every ~0.25 m)."""
+    on_road = []
+    for i, poly in enumerate(occluders):
+        closed = np.vstack([poly, poly[:1]])
+        for a, b in zip(closed[:-1], closed[1:], strict=True):
+            n = max(2, int(np.ceil(np.linalg.norm(b - a) / 0.25)) + 1)
+            hit = False
+            for px, py in np.linspace(a, b, n):
+                s_m = ref.nearest_s(float(px), float(py), 0.0, length_m)
+                if 0.0 < s_m < length_m and ref.right_edge_m < ref.lateral_offset(px, py, s_m) < ref.left_edge_m:
+                    hit = True
+                    break
+            if hit:
+                on_road.append(i)
+                break
+    return on_road
+
+
 def _from_dict(d: dict, path: Path) -> Scenario:
     t = table(SCENARIO, _scenario_rules)(d, "")
     road, reveal = t["road"], t["reveal"]
@@ -345,14 +367,18 @@ def _from_dict(d: dict, path: Path) -> Scenario:
             obstacles.append(Obstacle(**o))
         except ValueError as err:
             raise ValueError(f"obstacles[{i}]: {err}") from err
+    ref = ReferencePath.from_pieces([tuple(p) for p in road["pieces"]], left_edge_m=road["left_edge_m"],
+                                    right_edge_m=road["right_edge_m"])
+    occluders = tuple(np.asarray(o["polygon"], float) for o in t["occluders"])
+    length_m = min(t["goal_s_m"], sum(p[0] for p in road["pieces"]))
+    for i in _occluders_on_road(ref, occluders, length_m):
+        warnings.warn(f"{path}: occluders[{i}] lies on the road. An occluder only blocks sight: the car can "
+                      "drive through it. Give a solid object (a parked truck, say) an [[obstacles]] entry of "
+                      "the same shape as well.", stacklevel=3)
     return Scenario(
         name=t["name"] or path.stem, description=t["description"], mu=t["mu"], speed_mps=t["speed_mps"],
-        duration_s=t["duration_s"], goal_s_m=t["goal_s_m"],
-        path=ReferencePath.from_pieces([tuple(p) for p in road["pieces"]], left_edge_m=road["left_edge_m"],
-                                       right_edge_m=road["right_edge_m"]),
-        obstacles=tuple(obstacles), reveal=reveal["kind"], reveal_ttc_s=reveal["ttc_s"],
+        duration_s=t["duration_s"], goal_s_m=t["goal_s_m"], path=ref, obstacles=tuple(obstacles), reveal=reveal["kind"], reveal_ttc_s=reveal["ttc_s"],
         reveal_distance_m=reveal["distance_m"], reveal_together=reveal["together"],
-        occluders=tuple(np.asarray(o["polygon"], float) for o in t["occluders"]),
-        facts=t["facts"], ego_y_m=t["ego_y_m"],
+        occluders=occluders, facts=t["facts"], ego_y_m=t["ego_y_m"],
         faults=t["faults"] if isinstance(t["faults"], Faults) else Faults(),
     )

@@ -72,6 +72,18 @@ def _check_parents(path: Path) -> None:
             return
 
 
+def _check_path_slots(scenario, settings) -> None:
+    """The controller's path-segment slots hold the scenario's road (else every step would fail into the
+    braking fallback); `settings`: MPPISettings / NLPSettings, or None for the defaults."""
+    from mmppi.settings import ControllerSettings
+
+    slots = getattr(settings, "n_path_segments", ControllerSettings().n_path_segments)
+    if len(scenario.path.segments) > slots:
+        n = len(scenario.path.segments)
+        raise ValueError(f"{scenario.name}: the road has {n} pieces but the controller has n_path_segments = "
+                         f"{slots} slots (--setting n_path_segments={n})")
+
+
 def _check_seed(args: argparse.Namespace) -> None:
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed}: must be an integer >= 0")
@@ -82,20 +94,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.runner import run_one
 
     _check_seed(args)
-    catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
+    scenario = catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input first
     if args.commonroad_solution and not args.scenario.lower().endswith(".xml"):
         raise ValueError("--commonroad-solution needs a CommonRoad scenario (a .xml file)")
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
+    faults = _faults(args.fault, args.mu)
+    _check_path_slots(scenario, nlp if args.controller == "nlp" else mppi)
+    idle = sorted(set(overrides) & MMPPI_ONLY_SETTINGS) if args.controller in ("mppi", "mppi-zero") else []
+    if idle:
+        log.warning(f"note: {', '.join(idle)} only change(s) MMPPI: the {args.controller} baseline has no modes")
     out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
-                  args.speed, args.plant, args.latency, out, faults=_faults(args.fault),
+                  args.speed, args.plant, args.latency, out, faults=faults,
                   actuation=args.actuation, settings=nlp if args.controller == "nlp" else mppi, user=user,
                   overrides=overrides)
     if args.animate:
         from scenarios.animate import animate_run
 
-        for path in animate_run(out):
+        for path in animate_run(out, args.scenario):  # a scenario file is not known by its run's name
             log.info(f"  wrote {path}")
     if args.commonroad_solution:
         import numpy as np
@@ -114,6 +131,10 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
     scenario = catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)
     out = Path(args.out)
+    if out.is_dir():
+        raise ValueError(f"{out} is a folder: name the XML file to write (e.g. {out / 'scenario.xml'})")
+    if out.suffix.lower() != ".xml":
+        raise ValueError(f"{out}: a CommonRoad scenario is XML; name the file *.xml")
     if not out.parent.is_dir():
         raise ValueError(f"{out}: its folder does not exist")
     notes = export_commonroad(scenario, out)
@@ -193,6 +214,11 @@ def _nlp_for(args: argparse.Namespace, user):
     return user.settings.nlp.replace(solver=args.nlp_solver) if args.nlp_solver else user.settings.nlp
 
 
+#: MPPISettings fields that only MultiModalMPPI reads (the baselines sample one Gaussian, no modes)
+MMPPI_ONLY_SETTINGS = frozenset({"mode_split", "combination", "guard_tolerance", "mode_relief",
+                                 "combine_temperature", "evasive_lateral_share", "sampler"})
+
+
 def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tuple:
     """(MPPISettings or None, NLPSettings, the MPPISettings overrides) from --settings, --setting,
     --nlp-settings, --nlp-solver and the run flags (None: the controller's defaults with --backend,
@@ -206,7 +232,13 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
             mppi_settings({}, args.backend, args.samples, args.seed)
         except ValueError as err:
             raise ValueError(f"--samples {args.samples}: {err}") from None
-    return mppi, _nlp_for(args, user), overrides
+    nlp = _nlp_for(args, user)
+    from scenarios.closed_loop import plant_steps_per_period
+
+    for settings in (mppi, nlp):
+        if settings is not None:
+            plant_steps_per_period(settings.dt_s)
+    return mppi, nlp, overrides
 
 
 def _mppi_overrides(args: argparse.Namespace, user) -> dict[str, object]:
@@ -234,10 +266,17 @@ def _nlp_settings(args: argparse.Namespace):
     return settings
 
 
-def _faults(items: list[str] | None):
+def _faults(items: list[str] | None, mu: object = None):
+    """The --fault presets and KEY=VALUE pairs; `mu`: the run's --mu (or a sweep's mu axis), which a fault
+    that sets the friction itself would silently replace."""
     from scenarios.faults import Faults
 
-    return Faults.parse(items)
+    faults = Faults.parse(items)
+    if mu not in (None, ()) and (faults.road_mu is not None or faults.mu_estimate is not None):
+        raise ValueError(f"--mu and --fault {' '.join(items or [])} both set the friction (the fault: road "
+                         f"{faults.road_mu}, controller's belief {faults.mu_estimate}); give the fault's "
+                         "road_mu=... and mu_estimate=... instead of --mu")
+    return faults
 
 
 def _settings_overrides(pairs: list[str] | None) -> dict[str, object]:
@@ -261,14 +300,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from scenarios.runner import compare
 
     _check_seed(args)
-    catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input fails first
+    scenario = catalog.load(args.scenario).with_overrides(args.mu, args.ttc, args.speed)  # bad input first
     controllers = _controllers(args.controllers)
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user, sampling=any(c != "nlp" for c in controllers))
-    out = _output_dir(args.out or f"results/{args.scenario}")
+    faults = _faults(args.fault, args.mu)
+    for settings in {id(x): x for x in (mppi, nlp)}.values():
+        _check_path_slots(scenario, settings)
+    out = _output_dir(args.out or f"results/{Path(args.scenario).stem}")
     compare(args.scenario, controllers, out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
-            latency=args.latency, faults=_faults(args.fault), actuation=args.actuation,
+            latency=args.latency, faults=faults, actuation=args.actuation,
             nlp_settings=nlp, mppi_settings=mppi, optimality=not args.no_optimality, user=user,
             overrides=overrides)
     return 0

@@ -60,7 +60,7 @@ TRACE_FIELDS = ("t_s", "x_m", "y_m", "psi_rad", "vx_mps", "vy_mps", "r_radps", "
 
 @dataclass
 class RunResult:
-    """Everything a run produced: the summary (DESIGN.md schema), the 20 Hz trace, plans for figures."""
+    """Everything a run produced: the summary (keys: docs/closed_loop.md), 20 Hz trace, plans for figures."""
 
     summary: dict[str, Any]
     trace: dict[str, np.ndarray]
@@ -108,6 +108,16 @@ def task_kwargs(scenario: Scenario, task: Any = None) -> dict[str, Any]:
     if task is not None:
         out.update(limits=task.limits, weights=task.weights)
     return out
+
+
+def plant_steps_per_period(dt_s: float) -> int:
+    """Plant steps per control period; ValueError unless `dt_s` is a positive multiple of the plant step
+    (a shorter period would freeze the plant, another would be rounded silently)."""
+    steps = round(dt_s / PLANT_DT_S)
+    if steps < 1 or abs(dt_s - steps * PLANT_DT_S) > 1e-9:
+        raise ValueError(f"dt_s = {dt_s!r}: the control period must be a positive multiple of the plant's "
+                         f"{PLANT_DT_S * 1e3:g} ms step (0.05 = 20 Hz)")
+    return steps
 
 
 def plant_params(steer_rate_scale: float = 1.0) -> PlantParams:
@@ -199,7 +209,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     sim_params = getattr(sim, "params", None)
     act = Actuation(actuation, sim_params if isinstance(sim_params, PlantParams)
                     else plant_params(faults.steer_rate_scale), lim, control_dt_s)
-    steps_per_ctrl = round(control_dt_s / PLANT_DT_S)
+    steps_per_ctrl = plant_steps_per_period(control_dt_s)
     first_obstacle_s = first_obstacle_s_of(path, scenario.obstacles, scenario.goal_s_m,
                                           0.5 * body.body_length_m + body.body_centre_ahead_of_cog_m)
     theta = 0.0
@@ -253,6 +263,11 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
                      float(bool(plan.modes_active_reason)), float(bool(plan.guard)), float(plan.mode_relief),
                      plan.ess,
                      plan.temperature, plan.cost])
+        if latency and not math.isfinite(solve):
+            raise ValueError(f"--latency needs each plan's solve time, but {getattr(ctl, 'name', 'the')} "
+                             "controller's Plan has no finite timings_ms['total'] [ms]")
+        # with latency a solve of a whole period or more is dropped (delay = the period: never applied); the
+        # actuators keep following the previous plan, and the next step plans afresh (docs/closed_loop.md)
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
         for j in range(steps_per_ctrl):
             if j == delay:
@@ -348,7 +363,7 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
              trace: dict[str, np.ndarray], selected: list[str], solve_ms: list[float],
              outcome: dict[str, Any], events: dict[str, Any], plant: str, latency: bool,
              wall_s: float) -> dict[str, Any]:
-    """The run's `summary.json` content (DESIGN.md schema plus the mode shares and the ESS)."""
+    """The run's `summary.json` content (its keys: docs/closed_loop.md, "Outputs")."""
     st = sim.state
     end, collision, off_road = outcome["end"], outcome["collision"], outcome["off_road"]
     valid = not outcome["invalid"]

@@ -109,8 +109,11 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = log.info if verbose else None
     if verbose:
-        k = getattr(settings, "samples", samples) if controller != "nlp" else samples
-        log.info(f"{scenario.name}: {controller} ({backend}, K = {k}, seed {seed}, plant {plant})")
+        if controller == "nlp":  # a CasADi NLP: no backend, no samples
+            what = f"{getattr(settings, 'solver', 'ipopt')}, T = {getattr(settings, 'horizon', 50)}"
+        else:  # a --settings file or --setting may set the backend and K
+            what = f"{getattr(settings, 'backend', backend)}, K = {getattr(settings, 'samples', samples)}"
+        log.info(f"{scenario.name}: {controller} ({what}, seed {seed}, plant {plant})")
     task = user.task if user is not None and user.vehicle_path else None
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,
                              settings=settings, faults=faults, actuation=actuation, optimality=optimality,

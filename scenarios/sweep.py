@@ -70,6 +70,9 @@ def parse_values(text: str | None, name: str) -> tuple[float, ...]:
                          "comma-separated list of numbers") from None
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"--{name} {text!r}: values must be finite")
+    if len(set(values)) != len(values):  # a repeated value would run (and count) its cells twice
+        twice = sorted({v for v in values if values.count(v) > 1})
+        raise ValueError(f"--{name} {text!r}: {', '.join(f'{v:g}' for v in twice)} given more than once")
     return values
 
 
@@ -102,6 +105,10 @@ class SweepSpec:
 
         if not self.scenarios:
             raise ValueError("a sweep needs at least one --scenario")
+        for name, values in (("scenario", self.scenarios), ("controllers", self.controllers)):
+            if len(set(values)) != len(values):
+                twice = sorted({v for v in values if values.count(v) > 1})
+                raise ValueError(f"--{name}: {', '.join(twice)} given more than once")
         bad = [c for c in self.controllers if c not in CONTROLLERS]
         if bad or not self.controllers:
             raise ValueError(f"unknown controller(s) {bad or list(self.controllers)}; choose from "

@@ -195,6 +195,15 @@ CLI_BAD = [
     (["run", "curve", "--samples", "4", "--out", "{dir}/s"], "--samples 4"),  # was after the run's header
     (["compare", "occlusion", "--ttc", "1.5", "--out", "{dir}/c"], "not by TTC"),  # was after its folder
     (["plot-campaign", "{dir}"], "not a campaign folder"),
+    # a review on 2026-12-18: a period below 1 ms froze the plant; a too-small path-slot count made every
+    # step a braking fallback (counted a success); --mu was replaced by the fault's friction unsaid;
+    # repeated sweep values ran twice; export wrote into a folder's name or XML under .toml
+    (["run", "curve", "--setting", "dt_s=0.0004", "--out", "{dir}/s"], "multiple of the plant's 1 ms step"),
+    (["run", "curve", "--setting", "n_path_segments=1", "--out", "{dir}/s"], "n_path_segments = 1 slots"),
+    (["run", "curve", "--mu", "0.8", "--fault", "mu-overestimate", "--out", "{dir}/s"], "both set the friction"),
+    (["sweep", "--scenario", "curve", "--mu", "0.8,0.8", "--out", "{dir}/s"], "0.8 given more than once"),
+    (["export", "curve", "{dir}"], "is a folder"),
+    (["export", "curve", "{dir}/c.toml"], "name the file *.xml"),
 ]
 
 

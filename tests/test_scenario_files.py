@@ -8,6 +8,7 @@ import json
 import math
 import re
 import tomllib
+import warnings
 
 import pytest
 
@@ -120,8 +121,6 @@ BAD = [
     ("road.pieces", [[100.0]], ("road.pieces[0] = [100.0]",)),
     ("road.pieces", [[100.0, "left"]], ("road.pieces[0] = [100.0, 'left']",)),
     ("road.pieces", [], ("road.pieces = []", "non-empty")),
-    ("road.pieces", [[50.0, 0.0]] * (SLOTS + 1), ("road.pieces = [[50.0, 0.0]", f"{SLOTS + 1} pieces",
-                                                  f"only {SLOTS} path-segment slots")),
     ("road.left_edge_m", NAN, None),
     ("road.right_edge_m", INF, None),
     ("road.right_edge_m", 10.0, ("road.left_edge_m", "road.right_edge_m = 10.0")),
@@ -157,8 +156,17 @@ def test_bad_file_is_a_one_line_error_naming_key_and_value(tmp_path, key_path, v
 
 @pytest.mark.parametrize("name", catalog.available())
 def test_every_builtin_scenario_loads(name):
-    s = catalog.load(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. no occluder on the road
+        s = catalog.load(name)
     assert s.name and s.path.segments.shape[0] >= 1 and s.duration_s > 0
+
+
+def test_an_occluder_on_the_road_warns_that_it_is_not_solid(tmp_path):
+    truck = [[50.0, -1.2], [60.0, -1.2], [60.0, 1.2], [50.0, 1.2]]  # a "parked truck" in the right lane
+    beside = [[50.0, -9.0], [60.0, -9.0], [60.0, -6.0], [50.0, -6.0]]  # a building off the road
+    with pytest.warns(UserWarning, match=r"occluders\[1\] lies on the road.*\[\[obstacles\]\]"):
+        catalog.load(str(write(tmp_path, with_change("occluders", [{"polygon": beside}, {"polygon": truck}]))))
 
 
 def test_unchanged_copy_loads_like_the_file(tmp_path):
@@ -219,6 +227,7 @@ def test_obstacle_takes_numpy_and_int_numbers_as_floats():
     ({"speed_mps": INF}, "--speed = inf"),
     ({"speed_mps": NAN}, "--speed = nan"),
     ({"speed_mps": 0.0}, "--speed = 0.0"),
+    ({"speed_mps": 1e6}, "--speed = 1000000.0: must be a finite number > 0 and <= 70"),
     ({"ttc_s": INF}, "--ttc = inf"),
     ({"ttc_s": NAN}, "--ttc = nan"),
     ({"mu": NAN}, "--mu = nan"),
@@ -227,3 +236,23 @@ def test_obstacle_takes_numpy_and_int_numbers_as_floats():
 def test_overrides_reject_non_finite(kwargs, part):
     with pytest.raises(ValueError, match=re.escape(part)):
         catalog.load(BASE_NAME).with_overrides(**kwargs)
+
+
+def test_more_road_pieces_than_the_controller_has_slots_is_refused_before_the_run():
+    # the file loads (its slots are a controller setting); the controller refuses it at construction,
+    # where every step used to fail into the braking fallback
+    from mmppi.controller import MultiModalMPPI
+    from mmppi.settings import MPPISettings
+
+    curve = catalog.load("curve")
+    n = len(curve.path.segments)
+    with pytest.raises(ValueError, match=f"n_path_segments = 1 .*n_path_segments={n}"):
+        MultiModalMPPI(MPPISettings(samples=64, n_path_segments=1), path=curve.path)
+    assert len(curve.path.segments) <= SLOTS
+
+
+def test_a_slower_start_lengthens_the_run_in_proportion():
+    base = catalog.load(BASE_NAME)
+    slow = base.with_overrides(speed_mps=0.5 * base.speed_mps)
+    assert slow.duration_s == pytest.approx(2.0 * base.duration_s)
+    assert base.with_overrides(speed_mps=2.0 * base.speed_mps).duration_s == base.duration_s
