@@ -349,7 +349,8 @@ def _occluders_on_road(ref: ReferencePath, occluders: tuple[np.ndarray, ...], le
             hit = False
             for px, py in np.linspace(a, b, n):
                 s_m = ref.nearest_s(float(px), float(py), 0.0, length_m)
-                if 0.0 < s_m < length_m and ref.right_edge_m < ref.lateral_offset(px, py, s_m) < ref.left_edge_m:
+                offset_m = ref.lateral_offset(px, py, s_m)
+                if 0.0 < s_m < length_m and ref.right_edge_m < offset_m < ref.left_edge_m:
                     hit = True
                     break
             if hit:
@@ -372,12 +373,13 @@ def _from_dict(d: dict, path: Path) -> Scenario:
     occluders = tuple(np.asarray(o["polygon"], float) for o in t["occluders"])
     length_m = min(t["goal_s_m"], sum(p[0] for p in road["pieces"]))
     for i in _occluders_on_road(ref, occluders, length_m):
-        warnings.warn(f"{path}: occluders[{i}] lies on the road. An occluder only blocks sight: the car can "
-                      "drive through it. Give a solid object (a parked truck, say) an [[obstacles]] entry of "
-                      "the same shape as well.", stacklevel=3)
+        warnings.warn(f"{path}: occluders[{i}] lies on the road. An occluder only blocks sight: the car "
+                      "can drive through it. Give a solid object (a parked truck, say) an [[obstacles]] "
+                      "entry of the same shape as well.", stacklevel=3)
     return Scenario(
         name=t["name"] or path.stem, description=t["description"], mu=t["mu"], speed_mps=t["speed_mps"],
-        duration_s=t["duration_s"], goal_s_m=t["goal_s_m"], path=ref, obstacles=tuple(obstacles), reveal=reveal["kind"], reveal_ttc_s=reveal["ttc_s"],
+        duration_s=t["duration_s"], goal_s_m=t["goal_s_m"], path=ref, obstacles=tuple(obstacles),
+        reveal=reveal["kind"], reveal_ttc_s=reveal["ttc_s"],
         reveal_distance_m=reveal["distance_m"], reveal_together=reveal["together"],
         occluders=occluders, facts=t["facts"], ego_y_m=t["ego_y_m"],
         faults=t["faults"] if isinstance(t["faults"], Faults) else Faults(),

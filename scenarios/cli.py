@@ -103,7 +103,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     _check_path_slots(scenario, nlp if args.controller == "nlp" else mppi)
     idle = sorted(set(overrides) & MMPPI_ONLY_SETTINGS) if args.controller in ("mppi", "mppi-zero") else []
     if idle:
-        log.warning(f"note: {', '.join(idle)} only change(s) MMPPI: the {args.controller} baseline has no modes")
+        log.warning(f"note: {', '.join(idle)} only change(s) MMPPI: the {args.controller} baseline has "
+                    "no modes")
     out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=faults,

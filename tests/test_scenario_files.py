@@ -166,7 +166,8 @@ def test_an_occluder_on_the_road_warns_that_it_is_not_solid(tmp_path):
     truck = [[50.0, -1.2], [60.0, -1.2], [60.0, 1.2], [50.0, 1.2]]  # a "parked truck" in the right lane
     beside = [[50.0, -9.0], [60.0, -9.0], [60.0, -6.0], [50.0, -6.0]]  # a building off the road
     with pytest.warns(UserWarning, match=r"occluders\[1\] lies on the road.*\[\[obstacles\]\]"):
-        catalog.load(str(write(tmp_path, with_change("occluders", [{"polygon": beside}, {"polygon": truck}]))))
+        catalog.load(str(write(tmp_path, with_change("occluders", [{"polygon": beside},
+                                                                    {"polygon": truck}]))))
 
 
 def test_unchanged_copy_loads_like_the_file(tmp_path):
