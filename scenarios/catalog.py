@@ -297,10 +297,19 @@ ROAD = {
 }
 REVEAL = {
     "kind": Key(one_of(*REVEAL_KINDS), "ttc"),
-    "ttc_s": Key(number(gt=0), 2.0),
-    "distance_m": Key(number(gt=0), 60.0),
+    "ttc_s": Key(number(gt=0), OPTIONAL),  # default REVEAL_DEFAULTS; read only by kind = "ttc"
+    "distance_m": Key(number(gt=0), OPTIONAL),  # read only by kind = "distance"
     "together": Key(boolean, False),
 }
+REVEAL_DEFAULTS = {"ttc_s": 2.0, "distance_m": 60.0}
+
+
+def _reveal_rules(reveal: dict, where: str) -> None:
+    """A threshold of another reveal kind would be ignored: refuse it rather than run without it."""
+    for key, kind in (("ttc_s", "ttc"), ("distance_m", "distance")):
+        if key in reveal and reveal["kind"] != kind:
+            raise ValueError(f"{_join(where, key)} = {reveal[key]!r}: only read with kind = {kind!r}, but "
+                             f"{_join(where, 'kind')} = {reveal['kind']!r}")
 OBSTACLE = {  # the fields of scenarios.world.Obstacle; OPTIONAL ones take its defaults
     "name": Key(text),
     "x_m": Key(number()),
@@ -329,7 +338,7 @@ SCENARIO = {
     "goal_s_m": Key(number(gt=0, allow_inf=True), math.inf),  # inf: no goal
     "ego_y_m": Key(number(), 0.0),
     "road": Key(table(ROAD, _road_rules), {}),
-    "reveal": Key(table(REVEAL), {}),
+    "reveal": Key(table(REVEAL, _reveal_rules), {}),
     "obstacles": Key(array_of(table(OBSTACLE), rule="an array of tables ([[obstacles]])",
                               cross=_unique_names), []),
     "occluders": Key(array_of(table(OCCLUDER), rule="an array of tables ([[occluders]])"), []),
@@ -379,8 +388,9 @@ def _from_dict(d: dict, path: Path) -> Scenario:
     return Scenario(
         name=t["name"] or path.stem, description=t["description"], mu=t["mu"], speed_mps=t["speed_mps"],
         duration_s=t["duration_s"], goal_s_m=t["goal_s_m"], path=ref, obstacles=tuple(obstacles),
-        reveal=reveal["kind"], reveal_ttc_s=reveal["ttc_s"],
-        reveal_distance_m=reveal["distance_m"], reveal_together=reveal["together"],
+        reveal=reveal["kind"], reveal_ttc_s=reveal.get("ttc_s", REVEAL_DEFAULTS["ttc_s"]),
+        reveal_distance_m=reveal.get("distance_m", REVEAL_DEFAULTS["distance_m"]),
+        reveal_together=reveal["together"],
         occluders=occluders, facts=t["facts"], ego_y_m=t["ego_y_m"],
         faults=t["faults"] if isinstance(t["faults"], Faults) else Faults(),
     )

@@ -257,3 +257,11 @@ def test_a_slower_start_lengthens_the_run_in_proportion():
     slow = base.with_overrides(speed_mps=0.5 * base.speed_mps)
     assert slow.duration_s == pytest.approx(2.0 * base.duration_s)
     assert base.with_overrides(speed_mps=2.0 * base.speed_mps).duration_s == base.duration_s
+
+
+def test_a_threshold_of_another_reveal_kind_is_refused(tmp_path):
+    data = with_change("reveal.kind", "distance")  # the base file sets ttc_s, which "distance" never reads
+    with pytest.raises(ValueError, match=r"reveal.ttc_s = 1.7: only read with kind = 'ttc'"):
+        catalog.load(str(write(tmp_path, data)))
+    del data["reveal"]["ttc_s"]
+    assert catalog.load(str(write(tmp_path, data))).reveal_distance_m == catalog.REVEAL_DEFAULTS["distance_m"]
