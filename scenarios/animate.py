@@ -53,6 +53,14 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
     except FileNotFoundError as err:
         raise ValueError(f"{run_dir}: not a run directory ({err.filename} missing; `mmppi run` writes "
                          "summary.json and trace.npz)") from None
+    except (ValueError, OSError, EOFError) as err:  # broken JSON, a truncated or foreign npz
+        raise ValueError(f"{run_dir}: summary.json or trace.npz cannot be read ({type(err).__name__}: "
+                         f"{err}); rerun the run") from None
+    missing = [k for k in ("scenario", "controller") if k not in summary]
+    missing += [k for k in ("t_s", "x_m", "y_m", "vx_mps", "plans_xy") if k not in tr]
+    if missing:
+        raise ValueError(f"{run_dir}: summary.json / trace.npz lack {', '.join(missing)}: not a run of "
+                         "`mmppi run`, or one of an older version; rerun the run")
     if every < 1 or not fps > 0:
         raise ValueError(f"every = {every}, fps = {fps}: must be >= 1 and > 0")
     scen = _scenario(summary, scenario)

@@ -46,6 +46,10 @@ def _read(path: str | Path, allowed: tuple[str, ...]) -> dict[str, Any]:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"{p}: not valid TOML: {err}") from err
+    loose = sorted(k for k, v in data.items() if not isinstance(v, dict))
+    if loose:  # e.g. mass_kg = 1500 above any [table]
+        raise ValueError(f"{p}: {loose[0]} = {data[loose[0]]!r} at the top level: every value belongs in a "
+                         f"table, one of {', '.join(f'[{a}]' for a in allowed)}")
     unknown = sorted(set(data) - set(allowed))
     if unknown:
         raise ValueError(f"{p}: unknown table(s) {unknown}; known: {list(allowed)}")

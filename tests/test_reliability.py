@@ -205,13 +205,18 @@ CLI_BAD = [
     (["sweep", "--scenario", "curve", "--mu", "0.8,0.8", "--out", "{dir}/s"], "0.8 given more than once"),
     (["export", "curve", "{dir}"], "is a folder"),
     (["export", "curve", "{dir}/c.toml"], "name the file *.xml"),
+    (["animate", "{broken}"], "cannot be read"),  # was "mmppi: error: Expecting value ..." or "'scenario'"
 ]
 
 
 @pytest.mark.parametrize("argv, message", CLI_BAD)
 def test_cli_bad_input_fails_first_in_one_line_with_exit_2(argv, message, tmp_path, capsys):
     (tmp_path / "a-file").write_text("")
-    argv = [a.format(file=tmp_path / "a-file", dir=tmp_path) for a in argv]
+    broken = tmp_path / "broken-run"  # a run folder with a truncated summary.json
+    broken.mkdir()
+    (broken / "summary.json").write_text('{"scenario": ')
+    (broken / "trace.npz").write_bytes(b"")
+    argv = [a.format(file=tmp_path / "a-file", dir=tmp_path, broken=broken) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and err.count("\n") == 1, err

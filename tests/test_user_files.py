@@ -53,6 +53,7 @@ def test_settings_file_wins_over_the_flags_except_the_seed(tmp_path):
     ("v.toml", "[vehicle]\nmasss_kg = 1.0\n", r"\[vehicle\].*masss_kg"),
     ("v.toml", "[vehicle]\nmass_kg = -1.0\n", r"\[vehicle\].*mass_kg"),
     ("v.toml", "[car]\nmass_kg = 1.0\n", r"unknown table.*car"),
+    ("v.toml", "mass_kg = 1500.0\n", r"mass_kg = 1500.0 at the top level.*\[vehicle\]"),
     ("v.toml", "[vehicle]\n[vehicle.tyre]\nc = 1\n", r"\[vehicle\] tyre: unknown table"),
     ("s.toml", "[mppi]\nseed = 3\n", r"\[mppi\] seed"),
     ("s.toml", "[mppi]\ntempreature = 3\n", r"\[mppi\].*tempreature"),

@@ -74,6 +74,10 @@ def bad_inputs(tmp: Path) -> list[tuple[str, str, str]]:
             rows.append((what, "ValueError", str(err)))
     a_file = tmp / "a-file"
     a_file.write_text("")
+    broken = tmp / "broken-run"  # {broken}: a run folder with a truncated summary.json (as CLI_BAD's test)
+    broken.mkdir(exist_ok=True)
+    (broken / "summary.json").write_text('{"scenario": ')
+    (broken / "trace.npz").write_bytes(b"")
     cases = [["run", "no-such-scenario"], ["run", "curve", "--speed", "inf"],
              ["run", "curve", "--mu", "-1"], ["run", "curve", "--out", "{file}"],
              ["run", "curve", "--fault", "nope"],
@@ -81,10 +85,12 @@ def bad_inputs(tmp: Path) -> list[tuple[str, str, str]]:
              ["campaign", "--controllers", "mmppi,pid", "--out", "{dir}/c"],
              *(argv for argv, _ in _load_test_module("test_reliability").CLI_BAD)]
     for case in cases:
-        argv = [a.format(file=a_file, dir=tmp) for a in case]
+        argv = [a.format(file=a_file, dir=tmp, broken=broken) for a in case]
         code, message = _cli(argv)
-        shown = " ".join(a.replace("{file}", "FILE").replace("{dir}", "DIR") for a in case)
-        message = message.replace(str(a_file), "FILE").replace(str(tmp), "DIR")
+        shown = " ".join(a.replace("{file}", "FILE").replace("{dir}", "DIR").replace("{broken}", "BROKEN_RUN")
+                         for a in case)
+        message = (message.replace(str(broken), "BROKEN_RUN").replace(str(a_file), "FILE")
+                   .replace(str(tmp), "DIR"))
         rows.append((f"`mmppi {shown}`", f"exit {code}", message))
     return rows
 
