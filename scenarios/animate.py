@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,7 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
     except FileNotFoundError as err:
         raise ValueError(f"{run_dir}: not a run directory ({err.filename} missing; `mmppi run` writes "
                          "summary.json and trace.npz)") from None
-    except (ValueError, OSError, EOFError) as err:  # broken JSON, a truncated or foreign npz
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:  # broken JSON, a truncated npz
         raise ValueError(f"{run_dir}: summary.json or trace.npz cannot be read ({type(err).__name__}: "
                          f"{err}); rerun the run") from None
     missing = [k for k in ("scenario", "controller") if k not in summary]

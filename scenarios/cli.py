@@ -72,16 +72,25 @@ def _check_parents(path: Path) -> None:
             return
 
 
-def _check_path_slots(scenario, settings) -> None:
-    """The controller's path-segment slots hold the scenario's road (else every step would fail into the
-    braking fallback); `settings`: MPPISettings / NLPSettings, or None for the defaults."""
+def _folder_name(scenario: str) -> str:
+    """The default results folder of a scenario: a file's stem, a built-in's name (dlc-ttc2.0 keeps its
+    ".0")."""
+    return Path(scenario).stem if scenario.lower().endswith((".toml", ".xml")) else scenario
+
+
+def _check_path_slots(scenario, controllers, mppi, nlp) -> None:
+    """The controllers' path-segment slots hold the scenario's road (else every step would fail into the
+    braking fallback); `mppi` / `nlp`: their settings, or None for the defaults."""
     from mmppi.settings import ControllerSettings
 
-    slots = getattr(settings, "n_path_segments", ControllerSettings().n_path_segments)
-    if len(scenario.path.segments) > slots:
-        n = len(scenario.path.segments)
-        raise ValueError(f"{scenario.name}: the road has {n} pieces but the controller has n_path_segments = "
-                         f"{slots} slots (--setting n_path_segments={n})")
+    n = len(scenario.path.segments)
+    for controller in controllers:
+        settings, how = ((nlp, "n_path_segments = N in the [nlp] table of --nlp-settings FILE")
+                         if controller == "nlp" else (mppi, f"--setting n_path_segments={n}"))
+        slots = getattr(settings, "n_path_segments", ControllerSettings().n_path_segments)
+        if n > slots:
+            raise ValueError(f"{scenario.name}: the road has {n} pieces but {controller} has "
+                             f"n_path_segments = {slots} slots ({how})")
 
 
 def _check_seed(args: argparse.Namespace) -> None:
@@ -100,12 +109,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
     faults = _faults(args.fault, args.mu)
-    _check_path_slots(scenario, nlp if args.controller == "nlp" else mppi)
+    _check_path_slots(scenario, [args.controller], mppi, nlp)
     idle = sorted(set(overrides) & MMPPI_ONLY_SETTINGS) if args.controller in ("mppi", "mppi-zero") else []
     if idle:
         log.warning(f"note: {', '.join(idle)} only change(s) MMPPI: the {args.controller} baseline has "
                     "no modes")
-    out = _output_dir(args.out or f"results/{Path(args.scenario).stem}/{args.controller}")
+    out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=faults,
                   actuation=args.actuation, settings=nlp if args.controller == "nlp" else mppi, user=user,
@@ -268,15 +277,15 @@ def _nlp_settings(args: argparse.Namespace):
 
 
 def _faults(items: list[str] | None, mu: object = None):
-    """The --fault presets and KEY=VALUE pairs; `mu`: the run's --mu (or a sweep's mu axis), which a fault
-    that sets the friction itself would silently replace."""
+    """The --fault presets and KEY=VALUE pairs; `mu`: the run's --mu, which a fault that sets the road's
+    friction (road_mu) would silently replace (a belief alone, mu_estimate, goes with --mu)."""
     from scenarios.faults import Faults
 
     faults = Faults.parse(items)
-    if mu not in (None, ()) and (faults.road_mu is not None or faults.mu_estimate is not None):
-        raise ValueError(f"--mu and --fault {' '.join(items or [])} both set the friction (the fault: road "
-                         f"{faults.road_mu}, controller's belief {faults.mu_estimate}); give the fault's "
-                         "road_mu=... and mu_estimate=... instead of --mu")
+    if mu is not None and faults.road_mu is not None:
+        raise ValueError(f"--mu and --fault {' '.join(items or [])} both set the road's friction (the "
+                         f"fault: road {faults.road_mu}, controller's belief {faults.mu_estimate}); give the "
+                         "fault's road_mu=... (and mu_estimate=...) instead of --mu")
     return faults
 
 
@@ -306,9 +315,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user, sampling=any(c != "nlp" for c in controllers))
     faults = _faults(args.fault, args.mu)
-    for settings in {id(x): x for x in (mppi, nlp)}.values():
-        _check_path_slots(scenario, settings)
-    out = _output_dir(args.out or f"results/{Path(args.scenario).stem}")
+    _check_path_slots(scenario, controllers, mppi, nlp)
+    out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}")
     compare(args.scenario, controllers, out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,
             latency=args.latency, faults=faults, actuation=args.actuation,

@@ -35,7 +35,7 @@ from model.vehicle import NX, Input, State
 from scenarios.actuation import DEFAULT_ACTUATION, Actuation
 from scenarios.catalog import Scenario
 from scenarios.faults import NOISE_STD, Faults
-from scenarios.metrics import StopDetector, clearance_m, path_blocked
+from scenarios.metrics import StopDetector, clearance_m, closing_in, path_blocked
 from scenarios.metrics import first_obstacle_s as first_obstacle_s_of
 from scenarios.metrics import off_road as is_off_road
 from scenarios.plant_params import PlantParams
@@ -217,6 +217,9 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     plans_xy, rollouts_xy, rollout_modes, selected = [], [], [], []
     events: dict[str, Any] = {}
     min_clear, off_road, collision, stop = math.inf, False, False, StopDetector()
+    # the current rest (speed below the stop threshold): "" none, "pending", "justified" (it follows
+    # a perceived obstacle in the way) or "clear" (it stood with the way clear: it no longer counts)
+    rest = ""
     reveal_step, solve_ms, invalid = None, [], ""
     end_reason = "timeout"
     wall0 = time.perf_counter()
@@ -307,21 +310,38 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
             end_reason = "goal"
             break
         speed = math.hypot(st.vx_mps, st.vy_mps)
-        if stop.update(st.t_s, speed):
-            # a stop ends the run (a success) only before an obstacle that blocks the way; standing still
-            # with the way clear is no solution, so the run goes on (to the goal, or to a timeout)
-            # only an obstacle the controller had perceived before the car came to rest can justify the
-            # stop: a car that stops for nothing (a failing controller on its fallback, say) and has an
-            # obstacle in the way later has not stopped *before* it
-            known = [ob for ob in world.obstacles
-                     if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s
-                     <= stop.since_s + 1e-9]
-            if path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, known, path, theta, scenario.goal_s_m, body):
+        confirmed = stop.update(st.t_s, speed)
+        if stop.since_s is None:
+            rest = ""
+        elif rest in ("", "pending"):
+            # a rest is a reaction to an obstacle only if one the controller had perceived before the car
+            # came to rest blocks the way at some moment of it: a car that stops for nothing (a failing
+            # controller on its fallback, say) and has an obstacle in the way later has not stopped *before*
+            # it; once justified, any perceived obstacle in the way may keep the stop justified
+            before_rest = [ob for ob in world.obstacles
+                           if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s
+                           <= stop.since_s + 1e-9]
+            blocked_now = bool(before_rest) and path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, before_rest,
+                                                             path, theta, scenario.goal_s_m, body)
+            rest = "justified" if blocked_now else "pending"
+        if confirmed:
+            # a stop ends the run (a success) only before an obstacle that blocks the way, and only while
+            # nothing in the way comes towards the car (an oncoming car would hit it: the run goes on);
+            # standing still with the way clear is no solution, so the run goes on (to the goal, or to a
+            # timeout), and that rest can no longer count (a "clear" rest: it must drive off and stop anew)
+            seen = [ob for ob in world.obstacles
+                    if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s <= st.t_s + 1e-9]
+            blocked = rest == "justified" and path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, seen, path,
+                                                           theta, scenario.goal_s_m, body)
+            if blocked and not closing_in(st.x_m, st.y_m, st.psi_rad, st.t_s, world.obstacles, path, theta,
+                                          scenario.goal_s_m, body):
                 end_reason = "stopped"
                 events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
                                                                < first_obstacle_s)
                 break
-            events.setdefault("stopped_clear_s", st.t_s)
+            if not blocked:
+                rest = "clear"
+                events.setdefault("stopped_clear_s", st.t_s)
         if progress and (k + 1) % 20 == 0:
             progress(f"  t = {st.t_s:4.1f} s  v = {speed * 3.6:5.1f} km/h  mode = {plan.selected:8s} "
                      f"solve = {np.mean(solve_ms[-20:]):6.2f} ms")

@@ -7,6 +7,8 @@
 * `StopDetector`: stopped once the speed stays below `STOP_SPEED_MPS` for `STOP_HOLD_S`.
 * `first_obstacle_s`: where along the path the first obstacle ahead stands (stops and speeds "at the
   first obstacle" refer to it).
+* `corridor_obstacles`, `closing_in`: the obstacles in the way ahead and their velocities; whether one of
+  them comes towards a stopped car (its stop is then no safe state).
 * `path_blocked`: whether an obstacle stands in the ego's lane ahead, i.e. whether a stop is a stop *before
   an obstacle* (a success) or a stop with the way clear (the run goes on; docs/closed_loop.md).
 """
@@ -28,6 +30,8 @@ STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
 BLOCK_MARGIN_M = 0.5
 #: an obstacle moving away along the path faster than this [m/s] does not block the way (`path_blocked`)
 AWAY_SPEED_MPS = 1.0
+#: ... and its velocity within atan(AWAY_MAX_SLOPE) = 15 deg of the path direction: leaving along the lane
+AWAY_MAX_SLOPE = math.tan(math.radians(15.0))
 
 
 def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.ndarray, float]:
@@ -53,7 +57,8 @@ def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: flo
     s_here = path.project(x, y, s_guess_m)
     # each corner against the path normal through its own nearest path point: on a curve the CoG's normal
     # would misplace a corner by up to half the body length times the heading error of that normal
-    reach_m = 0.5 * veh.body_length_m + abs(veh.body_centre_ahead_of_cog_m) + veh.body_width_m
+    # the window: a corner lies at most ~half a body ahead, more on the inside of a tight curve (by R/(R-d))
+    reach_m = veh.body_length_m + abs(veh.body_centre_ahead_of_cog_m) + veh.body_width_m + 5.0
     offsets = [path.lateral_offset(cx, cy, path.nearest_s(cx, cy, s_here - reach_m, s_here + reach_m))
                for cx, cy in corners]
     return max(offsets) > path.left_edge_m or min(offsets) < path.right_edge_m
@@ -81,19 +86,18 @@ class StopDetector:
         return self.stopped
 
 
-def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
-                 path: ReferencePath, s_guess_m: float, goal_s_m: float, veh: VehicleParams,
-                 margin_m: float = BLOCK_MARGIN_M) -> bool:
-    """Whether an obstacle, where it is at time t, blocks the way straight ahead along the path.
+def corridor_obstacles(x: float, y: float, psi: float, t_s: float,
+                       obstacles: tuple[Obstacle, ...] | list[Obstacle], path: ReferencePath,
+                       s_guess_m: float, goal_s_m: float, veh: VehicleParams,
+                       margin_m: float = BLOCK_MARGIN_M) -> list[tuple[Obstacle, float, float]]:
+    """The obstacles that, where they are at time t, stand in the way straight ahead along the path, each
+    with its velocity along and across the path there (along > 0: away from the ego) [m/s].
 
     The way is the corridor that follows the path at the ego CoG's lateral offset, from the ego body's rear
     (an obstacle beside the car counts) to the goal, as wide as the body plus `margin_m` on each side. Its
     width is the body's, not the lateral spread of a yawed body's corners: a car at rest at an angle would
-    otherwise "block" itself on both lanes. An obstacle blocks it when its true shape's extent in path
-    coordinates (arc length, lateral offset) overlaps the corridor, unless it moves away along the path
-    faster than `AWAY_SPEED_MPS` (a lead car driving off leaves the way; a crossing one still blocks).
-    The caller passes only the obstacles that may justify the stop (`closed_loop`: those perceived before
-    the car came to rest).
+    otherwise "block" itself on both lanes. An obstacle stands in it when its true shape's extent in path
+    coordinates (arc length, lateral offset) overlaps the corridor.
     """
     corners = body_corners_world(x, y, psi, veh)
     s_ego = path.project(x, y, s_guess_m)
@@ -101,19 +105,40 @@ def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Ob
     d_ego = path.lateral_offset(x, y, s_ego)
     half_m = 0.5 * veh.body_width_m + margin_m
     lo, hi = d_ego - half_m, d_ego + half_m
+    found = []
     for ob in obstacles:
         poly = ob.polygon(t_s)
         ob_s = [_arc_length(path, px, py, s_ego, math.hypot(px - x, py - y)) for px, py in poly]
         if max(ob_s) < min(ego_s) or min(ob_s) > goal_s_m:
             continue
-        _, _, psi_path = path.point(float(np.mean(ob_s)))
-        v = ob.velocity(t_s)
-        if float(v[0] * np.cos(psi_path) + v[1] * np.sin(psi_path)) > AWAY_SPEED_MPS:
-            continue
         ob_d = [path.lateral_offset(px, py, si) for (px, py), si in zip(poly, ob_s, strict=True)]
         if max(ob_d) >= lo and min(ob_d) <= hi:
-            return True
-    return False
+            _, _, psi_path = path.point(float(np.mean(ob_s)))
+            v = ob.velocity(t_s)
+            found.append((ob, float(v[0] * np.cos(psi_path) + v[1] * np.sin(psi_path)),
+                          float(-v[0] * np.sin(psi_path) + v[1] * np.cos(psi_path))))
+    return found
+
+
+def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
+                 path: ReferencePath, s_guess_m: float, goal_s_m: float, veh: VehicleParams,
+                 margin_m: float = BLOCK_MARGIN_M) -> bool:
+    """Whether an obstacle blocks the way straight ahead along the path (`corridor_obstacles`): one stands
+    in the corridor and does not move away along the path faster than `AWAY_SPEED_MPS` within 15 deg of
+    its direction (a lead car driving off leaves the way; a crossing one, square-on or at an angle, still
+    blocks). The caller passes only the obstacles that may justify a stop (`closed_loop`: perceived ones)."""
+    found = corridor_obstacles(x, y, psi, t_s, obstacles, path, s_guess_m, goal_s_m, veh, margin_m)
+    return any(not (along > AWAY_SPEED_MPS and abs(across) <= AWAY_MAX_SLOPE * along)
+               for _, along, across in found)
+
+
+def closing_in(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
+               path: ReferencePath, s_guess_m: float, goal_s_m: float, veh: VehicleParams) -> bool:
+    """Whether an obstacle in the corridor comes towards the ego along the path faster than
+    `AWAY_SPEED_MPS` (an oncoming car in the lane): a stopped car is not safe from it, so its stop does
+    not end the run (the collision check goes on)."""
+    found = corridor_obstacles(x, y, psi, t_s, obstacles, path, s_guess_m, goal_s_m, veh)
+    return any(along < -AWAY_SPEED_MPS for _, along, _ in found)
 
 
 def first_obstacle_s(path: ReferencePath, obstacles: tuple[Obstacle, ...] | list[Obstacle], goal_s_m: float,
@@ -122,9 +147,13 @@ def first_obstacle_s(path: ReferencePath, obstacles: tuple[Obstacle, ...] | list
     `ego_front_s_m`), each projected onto the whole path up to the goal; inf if none lies ahead. An
     obstacle behind the ego, or beyond the goal, is no "first obstacle"."""
     ahead = []
+    s_last, x_last, y_last, _, k_last = (float(v) for v in path.segments[-1])
     for ob in obstacles:
         cx, cy = (float(v) for v in ob.centre(0.0))
-        s_ob = path.nearest_s(cx, cy, 0.0, goal_s_m)
+        # without a goal, search the last (endless) piece only as far as the obstacle can be: one turn of
+        # its arc, or its distance along a line (an infinite bound would evaluate an arc at infinity)
+        reach_m = 2.0 * math.pi / abs(k_last) if k_last else math.hypot(cx - x_last, cy - y_last) + 10.0
+        s_ob = path.nearest_s(cx, cy, 0.0, min(goal_s_m, s_last + reach_m))
         if ego_front_s_m < s_ob < goal_s_m:
             ahead.append(s_ob)
     return min(ahead, default=math.inf)

@@ -85,3 +85,33 @@ def test_every_flag_has_a_help_text_and_controller_flags_have_both_spellings():
             if "--controllers" in action.option_strings or ("--controller" in action.option_strings
                                                             and name != "bench"):
                 assert {"--controller", "--controllers"} <= set(action.option_strings), (name, action)
+
+
+def test_default_folders_keep_a_built_in_name_whole_and_take_a_file_s_stem():
+    from scenarios.cli import _folder_name
+
+    assert _folder_name("dlc-ttc2.0") == "dlc-ttc2.0"  # Path.stem would cut it to "dlc-ttc2"
+    assert _folder_name("examples/curve_oncoming.xml") == "curve_oncoming"
+    assert _folder_name("my/road.TOML") == "road"
+
+
+def test_path_slots_are_checked_per_controller_against_its_own_settings():
+    from mmppi.nlp import NLPSettings
+    from mmppi.settings import MPPISettings
+    from scenarios import catalog
+    from scenarios.cli import _check_path_slots
+
+    curve = catalog.load("curve")  # 3 pieces
+    _check_path_slots(curve, ["mmppi", "nlp"], None, None)  # the defaults (4) hold it
+    _check_path_slots(curve, ["mmppi"], MPPISettings(n_path_segments=3), NLPSettings(n_path_segments=2))
+    with pytest.raises(ValueError, match=r"nlp has n_path_segments = 2 .*\[nlp\] table of --nlp-settings"):
+        _check_path_slots(curve, ["mppi", "nlp"], MPPISettings(n_path_segments=3),
+                          NLPSettings(n_path_segments=2))
+
+
+def test_a_belief_only_friction_fault_goes_with_mu():
+    from scenarios.cli import _faults
+
+    assert _faults(["mu_estimate=1.0"], 0.8).mu_estimate == 1.0  # road 0.8 (--mu), belief 1.0
+    with pytest.raises(ValueError, match="both set the road's friction"):
+        _faults(["road_mu=0.5"], 0.8)

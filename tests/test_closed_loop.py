@@ -1,5 +1,6 @@
 """Closed loop: every scenario runs headless end to end; MMPPI solves the reference DLC; outputs written."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -127,3 +128,41 @@ def test_a_controller_that_only_ever_falls_back_never_succeeds(name, monkeypatch
         s = run_closed_loop(catalog.load(name), "mmppi", samples=64).summary
     assert s["fallback_steps"] > 0 and not s["success"] and s["end"] == "timeout", s
     assert not s["stopped_before_first_obstacle"]
+
+
+def _crossing_scenario(*obstacles):
+    from model import ReferencePath
+
+    path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
+    return catalog.Scenario("rest", "", mu=1.0, speed_mps=8.0, duration_s=5.0, goal_s_m=200.0, path=path,
+                            obstacles=obstacles, reveal="distance", reveal_distance_m=31.0)
+
+
+def test_an_obstacle_seen_while_the_car_stands_keeps_a_justified_stop():
+    # the car brakes for cyclist A (seen at t = 0) and comes to rest at 1.2 s while A is in its lane; A has
+    # left the lane when the stop is confirmed (1.7 s), but B, seen only at 1.3 s, is in it by then
+    from test_own_objects import BrakeWhenSeen
+
+    from scenarios.world import Obstacle
+
+    a = Obstacle("A", 30.0, -3.0, vy_mps=3.0, length_m=0.6, width_m=0.6)
+    b = Obstacle("B", 36.5, 7.7, vy_mps=-4.0, length_m=0.6, width_m=0.6)
+    s = run_closed_loop(_crossing_scenario(a, b), BrakeWhenSeen()).summary
+    assert s["end"] == "stopped" and s["success"] and s["stopped_clear_s"] is None, s
+    alone = run_closed_loop(_crossing_scenario(a), BrakeWhenSeen()).summary  # nobody in the way at 1.7 s
+    assert alone["end"] == "timeout" and not alone["success"] and alone["stopped_clear_s"] is not None
+
+
+def test_a_stop_in_the_way_of_an_oncoming_obstacle_does_not_end_the_run():
+    # stopped before A in its lane, with B coming down the same lane at 5 m/s: no safe state; the run goes
+    # on (here to the time-out before B arrives), where it used to end as a successful stop
+    from test_own_objects import BrakeWhenSeen
+
+    from scenarios.world import Obstacle
+
+    a = Obstacle("A", 30.0, 0.0)
+    b = Obstacle("B", 43.0, 0.0, vx_mps=-5.0)
+    s = run_closed_loop(_crossing_scenario(a, b), BrakeWhenSeen()).summary
+    assert s["end"] == "timeout" and not s["success"], s
+    s = run_closed_loop(_crossing_scenario(a, dataclasses.replace(b, vx_mps=5.0)), BrakeWhenSeen()).summary
+    assert s["end"] == "stopped" and s["success"], s  # B driving away: A alone blocks, the stop holds

@@ -177,7 +177,10 @@ def _temperature_spread(grid, cost, K, n_elite, lambda0, scale, lam):
 def _shares_blend(grid, rho, eta, lam, means, M, D, S, shares, blend, r_means):
     rho, eta = np.asarray(rho, float), np.asarray(eta, float)
     ok = np.isfinite(rho) & (eta > 0)
-    la = np.where(ok, np.log(np.where(ok, eta, 1.0)) - (rho - rho[ok].min()) / float(lam[0]), -np.inf)
+    lo = rho[ok].min()
+    with np.errstate(divide="ignore", invalid="ignore"):  # as the kernel: (r - lo) / lambda only for r > lo
+        gap = np.where(rho > lo, (rho - lo) / np.float32(lam[0]), 0.0)
+    la = np.where(ok, np.log(np.where(ok, eta, 1.0)) - gap, -np.inf)
     a = np.exp(la - la.max())
     shares[:] = a / a.sum()
     means = np.asarray(means).reshape(M, D)

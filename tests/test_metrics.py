@@ -111,6 +111,10 @@ def test_path_blocked_ignores_a_lead_car_driving_away_and_a_yawed_body_s_spread(
     path = ReferencePath.straight(left_edge_m=5.25, right_edge_m=-1.75)
     lead = Obstacle("lead", 150.0, 0.0, length_m=4.5, width_m=1.8, vx_mps=AWAY_SPEED_MPS + 1.0)
     assert not path_blocked(0.0, 0.0, 0.0, 0.0, [lead], path, 0.0, 300.0, VEH)  # it drives off
+    for angle_deg in (30.0, 45.0, 60.0, 90.0):  # a cyclist crossing at an angle, 6 m/s, in the lane now
+        a = math.radians(angle_deg)
+        cyclist = Obstacle("c", 150.0, 0.0, vx_mps=6.0 * math.cos(a), vy_mps=6.0 * math.sin(a))
+        assert path_blocked(0.0, 0.0, 0.0, 0.0, [cyclist], path, 0.0, 300.0, VEH), angle_deg
     crawling = dataclasses.replace(lead, vx_mps=0.5 * AWAY_SPEED_MPS)
     assert path_blocked(0.0, 0.0, 0.0, 0.0, [crawling], path, 0.0, 300.0, VEH)
     oncoming = dataclasses.replace(lead, vx_mps=-10.0)
@@ -130,6 +134,11 @@ def test_first_obstacle_is_the_first_ahead_of_the_ego_on_any_path():
     front_m = 0.5 * VEH.body_length_m
     assert first_obstacle_s(path, [ahead, behind, beyond], 250.0, front_m) == pytest.approx(100.0, abs=1e-6)
     assert first_obstacle_s(path, [behind], 250.0, front_m) == math.inf
+    # no goal (inf) and a road that ends in an arc: searched over one turn, not evaluated at infinity
+    curved = ReferencePath.from_pieces([(50.0, 0.0), (100.0, 0.01)])
+    x, y, _ = curved.point(120.0)
+    assert first_obstacle_s(curved, [Obstacle("A", float(x), float(y))], math.inf, front_m) == pytest.approx(
+        120.0, abs=1e-6)
 
 
 def test_bad_scenario_file_names_file_field_and_value(tmp_path):

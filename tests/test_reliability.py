@@ -199,9 +199,10 @@ CLI_BAD = [
     # step a braking fallback (counted a success); --mu was replaced by the fault's friction unsaid;
     # repeated sweep values ran twice; export wrote into a folder's name or XML under .toml
     (["run", "curve", "--setting", "dt_s=0.0004", "--out", "{dir}/s"], "multiple of the plant's 1 ms step"),
-    (["run", "curve", "--setting", "n_path_segments=1", "--out", "{dir}/s"], "n_path_segments = 1 slots"),
+    (["run", "curve", "--setting", "n_path_segments=1", "--out", "{dir}/s"],
+     "mmppi has n_path_segments = 1 slots"),
     (["run", "curve", "--mu", "0.8", "--fault", "mu-overestimate", "--out", "{dir}/s"],
-     "both set the friction"),
+     "both set the road's friction"),
     (["sweep", "--scenario", "curve", "--mu", "0.8,0.8", "--out", "{dir}/s"], "0.8 given more than once"),
     (["export", "curve", "{dir}"], "is a folder"),
     (["export", "curve", "{dir}/c.toml"], "name the file *.xml"),
