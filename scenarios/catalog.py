@@ -350,22 +350,16 @@ SCENARIO = {
 def _occluders_on_road(ref: ReferencePath, occluders: tuple[np.ndarray, ...], length_m: float) -> list[int]:
     """Indices of the occluder polygons with a point of their outline between the road edges, along the
     first `length_m` of the path (the outline sampled every ~0.25 m)."""
-    on_road = []
-    for i, poly in enumerate(occluders):
-        closed = np.vstack([poly, poly[:1]])
-        for a, b in zip(closed[:-1], closed[1:], strict=True):
-            n = max(2, int(np.ceil(np.linalg.norm(b - a) / 0.25)) + 1)
-            hit = False
-            for px, py in np.linspace(a, b, n):
-                s_m = ref.nearest_s(float(px), float(py), 0.0, length_m)
-                offset_m = ref.lateral_offset(px, py, s_m)
-                if 0.0 < s_m < length_m and ref.right_edge_m < offset_m < ref.left_edge_m:
-                    hit = True
-                    break
-            if hit:
-                on_road.append(i)
-                break
-    return on_road
+    def on_road(px: float, py: float) -> bool:
+        s_m = ref.nearest_s(px, py, 0.0, length_m)
+        return 0.0 < s_m < length_m and ref.right_edge_m < ref.lateral_offset(px, py, s_m) < ref.left_edge_m
+
+    def outline(poly: np.ndarray):
+        for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+            yield from np.linspace(a, b, max(2, int(np.ceil(np.linalg.norm(b - a) / 0.25)) + 1))
+
+    return [i for i, poly in enumerate(occluders)
+            if any(on_road(float(x), float(y)) for x, y in outline(poly))]
 
 
 def _from_dict(d: dict, path: Path) -> Scenario:

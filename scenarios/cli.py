@@ -233,6 +233,7 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
     """(MPPISettings or None, NLPSettings, the MPPISettings overrides) from --settings, --setting,
     --nlp-settings, --nlp-solver and the run flags (None: the controller's defaults with --backend,
     --samples and --seed). `sampling`: a sampling controller will run, so --samples is checked now."""
+    from scenarios.closed_loop import plant_steps_per_period
     from scenarios.user_files import mppi_settings
 
     overrides = _mppi_overrides(args, user)  # checked there
@@ -243,9 +244,7 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
         except ValueError as err:
             raise ValueError(f"--samples {args.samples}: {err}") from None
     nlp = _nlp_for(args, user)
-    from scenarios.closed_loop import plant_steps_per_period
-
-    for settings in (mppi, nlp):
+    for settings in (mppi, nlp):  # a period the plant cannot run, before anything is written
         if settings is not None:
             plant_steps_per_period(settings.dt_s)
     return mppi, nlp, overrides

@@ -35,7 +35,14 @@ from model.vehicle import NX, Input, State
 from scenarios.actuation import DEFAULT_ACTUATION, Actuation
 from scenarios.catalog import Scenario
 from scenarios.faults import NOISE_STD, Faults
-from scenarios.metrics import StopDetector, clearance_m, closing_in, path_blocked
+from scenarios.metrics import (
+    StopDetector,
+    clearance_m,
+    comes_towards,
+    corridor_obstacles,
+    drives_away,
+    path_blocked,
+)
 from scenarios.metrics import first_obstacle_s as first_obstacle_s_of
 from scenarios.metrics import off_road as is_off_road
 from scenarios.plant_params import PlantParams
@@ -220,6 +227,12 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     # the current rest (speed below the stop threshold): "" none, "pending", "justified" (it follows
     # a perceived obstacle in the way) or "clear" (it stood with the way clear: it no longer counts)
     rest = ""
+
+    def seen_by(t_s: float) -> list:
+        """The obstacles the controller had perceived by time t (a late-reveal fault delays them)."""
+        return [ob for ob in world.obstacles
+                if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s <= t_s + 1e-9]
+
     reveal_step, solve_ms, invalid = None, [], ""
     end_reason = "timeout"
     wall0 = time.perf_counter()
@@ -318,9 +331,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
             # came to rest blocks the way at some moment of it: a car that stops for nothing (a failing
             # controller on its fallback, say) and has an obstacle in the way later has not stopped *before*
             # it; once justified, any perceived obstacle in the way may keep the stop justified
-            before_rest = [ob for ob in world.obstacles
-                           if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s
-                           <= stop.since_s + 1e-9]
+            before_rest = seen_by(stop.since_s)
             blocked_now = bool(before_rest) and path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, before_rest,
                                                              path, theta, scenario.goal_s_m, body)
             rest = "justified" if blocked_now else "pending"
@@ -329,12 +340,12 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
             # nothing in the way comes towards the car (an oncoming car would hit it: the run goes on);
             # standing still with the way clear is no solution, so the run goes on (to the goal, or to a
             # timeout), and that rest can no longer count (a "clear" rest: it must drive off and stop anew)
-            seen = [ob for ob in world.obstacles
-                    if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s <= st.t_s + 1e-9]
-            blocked = rest == "justified" and path_blocked(st.x_m, st.y_m, st.psi_rad, st.t_s, seen, path,
-                                                           theta, scenario.goal_s_m, body)
-            if blocked and not closing_in(st.x_m, st.y_m, st.psi_rad, st.t_s, world.obstacles, path, theta,
-                                          scenario.goal_s_m, body):
+            in_way = corridor_obstacles(st.x_m, st.y_m, st.psi_rad, st.t_s, world.obstacles, path, theta,
+                                        scenario.goal_s_m, body)
+            seen = {ob.name for ob in seen_by(st.t_s)}
+            blocked = rest == "justified" and any(ob.name in seen and not drives_away(along, across)
+                                                  for ob, along, across in in_way)
+            if blocked and not any(comes_towards(along) for _, along, _ in in_way):
                 end_reason = "stopped"
                 events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
                                                                < first_obstacle_s)

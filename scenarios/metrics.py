@@ -7,8 +7,8 @@
 * `StopDetector`: stopped once the speed stays below `STOP_SPEED_MPS` for `STOP_HOLD_S`.
 * `first_obstacle_s`: where along the path the first obstacle ahead stands (stops and speeds "at the
   first obstacle" refer to it).
-* `corridor_obstacles`, `closing_in`: the obstacles in the way ahead and their velocities; whether one of
-  them comes towards a stopped car (its stop is then no safe state).
+* `corridor_obstacles`, `drives_away`, `comes_towards`: the obstacles in the way ahead with their
+  velocities; whether one leaves the way, or comes towards a stopped car (its stop is then no safe state).
 * `path_blocked`: whether an obstacle stands in the ego's lane ahead, i.e. whether a stop is a stop *before
   an obstacle* (a success) or a stop with the way clear (the run goes on; docs/closed_loop.md).
 """
@@ -120,25 +120,27 @@ def corridor_obstacles(x: float, y: float, psi: float, t_s: float,
     return found
 
 
+def drives_away(along_mps: float, across_mps: float) -> bool:
+    """Whether an obstacle in the corridor leaves it along the path: faster than `AWAY_SPEED_MPS`, within
+    15 deg of the path direction (a lead car driving off; one crossing, square-on or at an angle, does
+    not)."""
+    return along_mps > AWAY_SPEED_MPS and abs(across_mps) <= AWAY_MAX_SLOPE * along_mps
+
+
+def comes_towards(along_mps: float) -> bool:
+    """Whether an obstacle in the corridor comes towards the ego along the path faster than
+    `AWAY_SPEED_MPS` (an oncoming car in the lane): a stopped car is not safe from it."""
+    return along_mps < -AWAY_SPEED_MPS
+
+
 def path_blocked(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
                  path: ReferencePath, s_guess_m: float, goal_s_m: float, veh: VehicleParams,
                  margin_m: float = BLOCK_MARGIN_M) -> bool:
-    """Whether an obstacle blocks the way straight ahead along the path (`corridor_obstacles`): one stands
-    in the corridor and does not move away along the path faster than `AWAY_SPEED_MPS` within 15 deg of
-    its direction (a lead car driving off leaves the way; a crossing one, square-on or at an angle, still
-    blocks). The caller passes only the obstacles that may justify a stop (`closed_loop`: perceived ones)."""
+    """Whether an obstacle blocks the way straight ahead along the path: one stands in the corridor
+    (`corridor_obstacles`) and does not drive away along it (`drives_away`). The caller passes only the
+    obstacles that may justify a stop (`closed_loop`: perceived ones)."""
     found = corridor_obstacles(x, y, psi, t_s, obstacles, path, s_guess_m, goal_s_m, veh, margin_m)
-    return any(not (along > AWAY_SPEED_MPS and abs(across) <= AWAY_MAX_SLOPE * along)
-               for _, along, across in found)
-
-
-def closing_in(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
-               path: ReferencePath, s_guess_m: float, goal_s_m: float, veh: VehicleParams) -> bool:
-    """Whether an obstacle in the corridor comes towards the ego along the path faster than
-    `AWAY_SPEED_MPS` (an oncoming car in the lane): a stopped car is not safe from it, so its stop does
-    not end the run (the collision check goes on)."""
-    found = corridor_obstacles(x, y, psi, t_s, obstacles, path, s_guess_m, goal_s_m, veh)
-    return any(along < -AWAY_SPEED_MPS for _, along, _ in found)
+    return any(not drives_away(along, across) for _, along, across in found)
 
 
 def first_obstacle_s(path: ReferencePath, obstacles: tuple[Obstacle, ...] | list[Obstacle], goal_s_m: float,
