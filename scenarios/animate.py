@@ -102,7 +102,7 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
             artist.remove()
         dynamic.clear()
         seen = tr["n_perceived"][k] > 0 if "n_perceived" in tr else True
-        for ob in scen.obstacles:
+        for ob in (ob for ob in scen.obstacles if ob.present(t[k])):
             poly = ob.polygon(t[k])
             dynamic.extend(ax.fill(poly[:, 0], poly[:, 1], color="tab:gray" if seen else "0.85", zorder=3))
         for xy, m in zip(rollouts[k], modes[k], strict=True):

@@ -324,6 +324,7 @@ OBSTACLE = {  # the fields of scenarios.world.Obstacle; OPTIONAL ones take its d
     "track": Key(array_of(row(number(), number(), number(), number(),
                               rule="[t_s, x_m, y_m, heading_rad], finite numbers"), min_len=2,
                           rule="an array of >= 2 [t_s, x_m, y_m, heading_rad] rows, t rising"), OPTIONAL),
+    "track_lifetime": Key(boolean, OPTIONAL),  # present only while the track runs
 }
 OCCLUDER = {
     "polygon": Key(array_of(row(number(), number(), rule="[x_m, y_m], finite numbers"), min_len=3,

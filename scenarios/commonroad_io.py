@@ -26,9 +26,10 @@ Optional extra `commonroad` (commonroad-io 2024.x, the 2020a XML format of the b
 CommonRoad has no friction and no occlusion: `mu` is 1.0 (`--mu` overrides) and obstacles are perceived from
 the start (`reveal = "always"`).
 
-**Export** writes a straight or curved road of 3.5 m lanes between our edges (one lanelet per lane, the
-ego's first), the obstacles (static, or dynamic with their constant-velocity trajectory sampled at
-`EXPORT_DT_S`), and a planning problem (the ego's start, the goal at `goal_s_m` as a rectangle across the
+**Export** writes a straight or curved road of lanes between our edges (one lanelet per lane: a 3.5 m lane
+centred on the path, then 3.5 m lanes outwards, `lane_bounds`, so that an import follows the same path),
+the obstacles (static, or dynamic with their constant-velocity trajectory sampled at `EXPORT_DT_S`), and a
+planning problem (the ego's start, the goal at `goal_s_m` as a rectangle across the
 road). What CommonRoad cannot hold (friction, occluders, reveal rule, facts, faults) is listed in the
 returned notes.
 """
@@ -38,6 +39,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -190,28 +192,42 @@ def _outer(network: Any, lanelet: Any, side: str) -> np.ndarray:
     return current.left_vertices if ((side == "left") == facing) else current.right_vertices
 
 
-def _shape(ob: Any) -> tuple[float, float, float, np.ndarray]:
-    """(length, width, radius (0: box), centre offset (2,)) of a rectangle or circle; ValueError otherwise."""
+def _shape(ob: Any) -> tuple[float, float, float, np.ndarray, float]:
+    """(length, width, radius (0: box), centre offset (2,), orientation [rad]) of a rectangle or circle, the
+    offset and orientation relative to the obstacle's state (commonroad-io's `rotate_translate_local`: the
+    shape turns about its own centre by the state's orientation, and the state's position is added to its
+    centre); ValueError for other shapes."""
     from commonroad.geometry.shape import Circle, Rectangle
 
     shape = ob.obstacle_shape
     if isinstance(shape, Rectangle):
-        return shape.length, shape.width, 0.0, np.asarray(shape.center, float)
+        return shape.length, shape.width, 0.0, np.asarray(shape.center, float), float(shape.orientation)
     if isinstance(shape, Circle):
-        return 2 * shape.radius, 2 * shape.radius, shape.radius, np.asarray(shape.center, float)
+        return 2 * shape.radius, 2 * shape.radius, shape.radius, np.asarray(shape.center, float), 0.0
     raise ValueError(
         f"obstacle {ob.obstacle_id}: shape {type(shape).__name__} cannot be represented "
         "(rectangle or circle only)"
     )
 
 
-def _obstacle(ob: Any, dt_s: float) -> Obstacle:
+def _obstacle(ob: Any, dt_s: float, t0_step: int) -> Obstacle:
+    """Our obstacle for a CommonRoad one, its times counted from the planning problem's start step.
+
+    A dynamic obstacle follows its recorded trajectory and exists only while the recording runs
+    (`Obstacle.track_lifetime`): a road user that enters or leaves the scene is not there before or after."""
     from commonroad.prediction.prediction import TrajectoryPrediction
 
-    length, width, radius, _ = _shape(ob)
+    length, width, radius, offset, shape_heading = _shape(ob)
+
+    def placed(state: Any) -> tuple[float, float, float]:
+        """(x, y, heading) of the shape's centre for an obstacle state (position, orientation)."""
+        pos, heading = np.asarray(state.position, float), float(getattr(state, "orientation", 0.0) or 0.0)
+        return float(pos[0] + offset[0]), float(pos[1] + offset[1]), heading + shape_heading
+
     st = ob.initial_state
-    pos, heading = np.asarray(st.position, float), float(getattr(st, "orientation", 0.0) or 0.0)
+    x, y, heading = placed(st)
     speed = float(getattr(st, "velocity", 0.0) or 0.0)
+    moving = float(getattr(st, "orientation", 0.0) or 0.0)  # the velocity is along the state's orientation
     track: tuple = ()
     prediction = getattr(ob, "prediction", None)
     if prediction is not None:
@@ -220,39 +236,72 @@ def _obstacle(ob: Any, dt_s: float) -> Obstacle:
                 f"obstacle {ob.obstacle_id}: a {type(prediction).__name__} cannot be followed "
                 "(a trajectory prediction only)"
             )
-        rows = [(st.time_step * dt_s, *pos, heading)]
-        rows += [
-            (s.time_step * dt_s, *np.asarray(s.position, float), float(s.orientation))
-            for s in prediction.trajectory.state_list
-        ]
+        states = [st, *prediction.trajectory.state_list]
+        rows = [((state.time_step - t0_step) * dt_s, *placed(state)) for state in states]
         track = tuple(rows) if len(rows) >= 2 else ()
     return Obstacle(
         name=f"{ob.obstacle_type.value}-{ob.obstacle_id}",
-        x_m=float(pos[0]),
-        y_m=float(pos[1]),
+        x_m=x,
+        y_m=y,
         length_m=length,
         width_m=width,
         heading_rad=heading,
-        vx_mps=speed * math.cos(heading),
-        vy_mps=speed * math.sin(heading),
+        vx_mps=speed * math.cos(moving),
+        vy_mps=speed * math.sin(moving),
         radius_m=radius,
         track=track,
+        track_lifetime=bool(track),
     )
 
 
-def _goal(problem: Any, path: ReferencePath, dt_s: float) -> tuple[float, float]:
-    """(goal_s_m, duration_s) of the goal region (inf / 10 s where it has no position / time)."""
+def _goal(problem: Any, path: ReferencePath, dt_s: float, t0_step: int) -> tuple[float, float]:
+    """(goal_s_m, duration_s) of the goal region (inf / 10 s where it has no position / time): the
+    position's centre projected on the path (for a shape group, such as the lanelets of a lanelet goal,
+    the nearest of its shapes' centres); the duration from the start step to the end of the interval."""
     goal_s, duration = math.inf, 10.0
     for st in problem.goal.state_list:
         ts = getattr(st, "time_step", None)
         if ts is not None and hasattr(ts, "end"):
-            duration = min(float(ts.end) * dt_s, MAX_DURATION_S)
+            duration = min(float(ts.end - t0_step) * dt_s, MAX_DURATION_S)
         pos = getattr(st, "position", None)
-        if pos is not None and hasattr(pos, "center"):
-            c = np.asarray(pos.center, float)
+        shapes = getattr(pos, "shapes", None) or ([pos] if pos is not None else [])
+        for shape in shapes:
+            if not hasattr(shape, "center"):
+                raise ValueError(f"planning problem {problem.planning_problem_id}: goal position "
+                                 f"{type(shape).__name__} has no centre")
+            c = np.asarray(shape.center, float)
             s0 = float(np.hypot(*(c - path.segments[0, 1:3])))
             goal_s = min(goal_s, path.project(float(c[0]), float(c[1]), s0, window_m=max(50.0, s0)))
+    if not duration > 0:
+        raise ValueError(f"planning problem {problem.planning_problem_id}: the goal's time interval ends at "
+                         f"or before the start step {t0_step}")
     return goal_s, duration
+
+
+def _start_on_centre(centre: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The centre line from the ego's projection onwards: the start point's foot on the nearest of the
+    polyline's pieces (either side of its nearest vertex), then the vertices after it."""
+    a, b = centre[:-1], centre[1:]
+    d = b - a
+    frac = np.clip(np.einsum("ij,ij->i", start - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12), 0, 1)
+    foot = a + frac[:, None] * d
+    i = int(np.argmin(np.linalg.norm(foot - start, axis=1)))
+    return np.vstack([foot[i], centre[i + 1 :]])
+
+
+HEADING_NOTE_RAD = 0.1  # a start orientation this far off the path's heading is reported
+
+
+def _check_heading(problem: Any, path: ReferencePath) -> None:
+    """Warn when the start state's orientation differs from the path heading the ego starts with."""
+    psi = getattr(problem.initial_state, "orientation", None)
+    if psi is None:
+        return
+    _, _, phi = path.point(0.0)
+    off = math.remainder(float(psi) - float(phi), 2.0 * math.pi)
+    if abs(off) > HEADING_NOTE_RAD:
+        warnings.warn(f"planning problem {problem.planning_problem_id}: the start orientation {float(psi):.3f} "
+                      f"rad is {off:+.3f} rad off the lane's heading; the ego starts along the lane", stacklevel=3)
 
 
 def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
@@ -280,13 +329,8 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
     route = _route(network, found[0], goal_ids)
     ids = [ln.lanelet_id for ln in route]
     centre = np.concatenate([route[0].center_vertices] + [ln.center_vertices[1:] for ln in route[1:]])
-    # start the path at the ego's projection on the centre line
-    nearest = int(np.argmin(np.linalg.norm(centre - start, axis=1)))
-    i0 = max(nearest - 1, 0)
-    d = centre[i0 + 1] - centre[i0]
-    frac = float(np.clip((start - centre[i0]) @ d / max(d @ d, 1e-12), 0.0, 1.0))
-    head = centre[i0] + frac * d
-    centre = np.vstack([head, centre[i0 + 1 :]])
+    centre = _start_on_centre(centre, start)  # the path starts at the ego's projection on the centre line
+    head = centre[0]
     ref, deviation = fit_path(centre)
     if deviation > FIT_TOLERANCE_M:
         raise ValueError(
@@ -312,8 +356,11 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
         raise ValueError(f"lanelets {ids}: no road boundary beside the route")
     path_ref = ReferencePath(ref.segments, left_edge_m=float(left.min()), right_edge_m=float(right.max()))
     ego_y = path_ref.lateral_offset(float(start[0]), float(start[1]), 0.0)
-    goal_s, duration = _goal(problem, path_ref, cr.dt)
-    obstacles = tuple(_obstacle(ob, cr.dt) for ob in list(cr.static_obstacles) + list(cr.dynamic_obstacles))
+    t0_step = int(problem.initial_state.time_step)
+    _check_heading(problem, path_ref)
+    goal_s, duration = _goal(problem, path_ref, cr.dt, t0_step)
+    obstacles = tuple(_obstacle(ob, cr.dt, t0_step)
+                      for ob in list(cr.static_obstacles) + list(cr.dynamic_obstacles))
     speed = float(problem.initial_state.velocity)
     if not speed > 0:
         raise ValueError(
@@ -365,10 +412,8 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
     path = scenario.path
     s = np.arange(0.0, _path_length_m(scenario) + 1e-9, 1.0)
     width = path.left_edge_m - path.right_edge_m
-    lanes = max(int(round(width / LANE_WIDTH_M)), 1)
-    lane_w = width / lanes
-    # the ego's lane first (the one holding ego_y_m), then the others with ids in lateral order
-    bounds = [path.right_edge_m + i * lane_w for i in range(lanes + 1)]
+    bounds = lane_bounds(path.right_edge_m, path.left_edge_m)
+    lanes = len(bounds) - 1
     network = LaneletNetwork()
     ids = list(range(1, lanes + 1))
     for i in range(lanes):
@@ -460,11 +505,36 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
     with contextlib.redirect_stdout(io.StringIO()):  # the writer prints "Replace file ..."
         writer.write_to_file(str(out), OverwriteExistingFile.ALWAYS)
     notes = [f"friction mu = {scenario.mu} (CommonRoad has none: pass --mu when running the file)"]
+    holding = next(i for i in range(lanes) if bounds[i] <= 0.0 <= bounds[i + 1])
+    moved = 0.5 * (bounds[holding] + bounds[holding + 1])
+    if abs(moved) > 1e-9:
+        notes.append(f"the road is too narrow for a {LANE_WIDTH_M} m lane centred on the path: the path's lane "
+                     f"centre, which an import follows, is {moved:+.2f} m off the path")
     if scenario.occluders:
         notes.append(f"{len(scenario.occluders)} occluder(s) dropped (CommonRoad has no occlusion)")
     if scenario.reveal != "always":
         notes.append(f"reveal rule {scenario.reveal!r} dropped: obstacles are perceived from the start")
     return notes
+
+
+def lane_bounds(right_m: float, left_m: float, sliver_m: float = 0.5) -> list[float]:
+    """Lateral lane boundaries [m] (rising, from the right edge to the left) for export: a `LANE_WIDTH_M`
+    lane centred on the path (offset 0) where the edges allow, then lanes of that width outwards; a strip
+    narrower than `sliver_m` left at an edge widens the lane beside it. An import then follows the centre
+    of the lane holding the path: the path itself, unless an edge cuts into that lane."""
+    half = 0.5 * LANE_WIDTH_M
+    inner = [max(right_m, -half), min(left_m, half)]
+    up = [inner[1]]
+    while left_m - up[-1] > 1e-9:
+        up.append(min(up[-1] + LANE_WIDTH_M, left_m))
+    down = [inner[0]]
+    while down[-1] - right_m > 1e-9:
+        down.append(max(down[-1] - LANE_WIDTH_M, right_m))
+    if len(up) > 1 and up[-1] - up[-2] < sliver_m:
+        del up[-2]
+    if len(down) > 1 and down[-2] - down[-1] < sliver_m:
+        del down[-2]
+    return down[::-1] + up
 
 
 def _map_name(name: str) -> str:
@@ -476,7 +546,7 @@ def _map_name(name: str) -> str:
 def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str | Path) -> Path:
     """The ego's driven trajectory of a run on the CommonRoad file `xml_path` as a CommonRoad solution file
     `out` (single-track states: position, steer angle, speed, heading, yaw rate, sideslip, at the
-    scenario's time step; vehicle model ST, type BMW_320i, cost function JB1, the first planning problem).
+    scenario's time step, from the planning problem's start step; vehicle model ST, type BMW_320i, cost function JB1, the first planning problem).
 
     `trace`: the run's trace (`trace.npz`: t_s, x_m, y_m, psi_rad, vx_mps, vy_mps, r_radps, steer_rad,
     sideslip_rad)."""
@@ -495,6 +565,7 @@ def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str 
 
     cr, problems = CommonRoadFileReader(str(xml_path)).open()
     problem_id = min(problems.planning_problem_dict)
+    t0_step = int(problems.planning_problem_dict[problem_id].initial_state.time_step)  # the run's t = 0
     t = np.asarray(trace["t_s"], float)
     steps = np.arange(0, int(np.floor(t[-1] / cr.dt + 1e-9)) + 1)
 
@@ -511,7 +582,7 @@ def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str 
     yaw, beta = at("r_radps"), at("sideslip_rad")
     states = [
         STState(
-            time_step=int(k),
+            time_step=t0_step + int(k),
             position=np.array([x[i], y[i]]),
             steering_angle=float(steer[i]),
             velocity=float(speed[i]),
@@ -525,7 +596,7 @@ def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str 
         cr.scenario_id,
         [
             PlanningProblemSolution(
-                problem_id, VehicleModel.ST, VehicleType.BMW_320i, CostFunction.JB1, Trajectory(0, states)
+                problem_id, VehicleModel.ST, VehicleType.BMW_320i, CostFunction.JB1, Trajectory(t0_step, states)
             )
         ],
     )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +48,8 @@ def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> Non
     import matplotlib.patches as mp
 
     for ob in scenario.obstacles:
+        if not ob.present(t_s):
+            continue
         poly = ob.polygon(t_s)
         ax.fill(poly[:, 0], poly[:, 1], color="tab:gray" if seen else "0.85", alpha=0.9, zorder=3)
         c = ob.centre(t_s)
@@ -60,8 +64,9 @@ def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[
     middle = (first + n - 1) // 2
     if scenario is not None and scenario.obstacles and first < n - 1:
         tr = result.trace
-        gap = [min(float(np.hypot(*(np.array([tr["x_m"][k], tr["y_m"][k]]) - ob.centre(float(tr["t_s"][k])))))
-                   for ob in scenario.obstacles) for k in range(first, n)]
+        gap = [min((float(np.hypot(*(np.array([tr["x_m"][k], tr["y_m"][k]]) - ob.centre(float(tr["t_s"][k])))))
+                    for ob in scenario.obstacles if ob.present(float(tr["t_s"][k]))), default=math.inf)
+               for k in range(first, n)]
         middle = first + int(np.argmin(gap))
     return sorted({first, middle, n - 1})
 

@@ -45,7 +45,8 @@ def clearance_m(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obs
                 veh: VehicleParams) -> float:
     """Smallest ego-circle to true-shape gap [m] at time t (inf without obstacles); < 0: collision."""
     centres, radius = ego_circles(x, y, psi, veh)
-    gaps = [float(point_polygon_distance(centres, ob.polygon(t_s)).min()) - radius for ob in obstacles]
+    gaps = [float(point_polygon_distance(centres, ob.polygon(t_s)).min()) - radius for ob in obstacles
+            if ob.present(t_s)]
     return min(gaps, default=math.inf)
 
 
@@ -107,6 +108,8 @@ def corridor_obstacles(x: float, y: float, psi: float, t_s: float,
     lo, hi = d_ego - half_m, d_ego + half_m
     found = []
     for ob in obstacles:
+        if not ob.present(t_s):
+            continue
         poly = ob.polygon(t_s)
         ob_s = [_arc_length(path, px, py, s_ego, math.hypot(px - x, py - y)) for px, py in poly]
         if max(ob_s) < min(ego_s) or min(ob_s) > goal_s_m:
@@ -147,10 +150,13 @@ def first_obstacle_s(path: ReferencePath, obstacles: tuple[Obstacle, ...] | list
                      ego_front_s_m: float) -> float:
     """Arc length [m] of the first obstacle centre (at t = 0) ahead of the ego's front bumper (at
     `ego_front_s_m`), each projected onto the whole path up to the goal; inf if none lies ahead. An
-    obstacle behind the ego, or beyond the goal, is no "first obstacle"."""
+    obstacle behind the ego, beyond the goal, or not yet in the scene (`Obstacle.present`) is no "first
+    obstacle"."""
     ahead = []
     s_last, x_last, y_last, _, k_last = (float(v) for v in path.segments[-1])
     for ob in obstacles:
+        if not ob.present(0.0):  # a recorded road user that enters the scene later
+            continue
         cx, cy = (float(v) for v in ob.centre(0.0))
         # without a goal, search the last (endless) piece only as far as the obstacle can be: one turn of
         # its arc, or its distance along a line (an infinite bound would evaluate an arc at infinity)

@@ -10,6 +10,8 @@
   not blocked by an occluder polygon. With `together`, every obstacle is revealed with the first one.
   Perceived velocities are the true ones (constant-velocity
   prediction is the controller's job).
+* A recorded obstacle with `track_lifetime` (a CommonRoad road user that enters or leaves the scene) exists
+  only while its track runs: before and after, it is neither perceived nor collided with.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ class Obstacle:
     # optional recorded trajectory, rows (t_s, x_m, y_m, heading_rad) with rising t: the obstacle follows it
     # (linear interpolation, held before the first and after the last row) instead of its constant velocity
     track: tuple[tuple[float, float, float, float], ...] = ()
+    # a recorded road user that enters or leaves the scene: present only from the track's first row to its
+    # last (perceived, collidable and drawn only then); False: present at all times
+    track_lifetime: bool = False
 
     def __post_init__(self) -> None:
         """Checks every field (numbers finite, sizes > 0, radius >= 0) and fills in the default radius."""
@@ -54,8 +59,13 @@ class Obstacle:
                 raise ValueError(f"Obstacle {self.name!r}: track times must rise strictly")
             track[:, 3] = np.unwrap(track[:, 3])
             object.__setattr__(self, "track", tuple(map(tuple, track.tolist())))
+        if not isinstance(self.track_lifetime, bool):
+            raise ValueError(f"Obstacle {self.name!r}: track_lifetime = {self.track_lifetime!r} must be true or "
+                             "false")
+        if self.track_lifetime and not self.track:
+            raise ValueError(f"Obstacle {self.name!r}: track_lifetime needs a track")
         for f in fields(self):
-            if f.name in ("name", "track"):
+            if f.name in ("name", "track", "track_lifetime"):
                 continue
             value = getattr(self, f.name)
             # bool is an int subclass, but `x_m = true` is a mistake, not 1 m
@@ -70,6 +80,10 @@ class Obstacle:
                              "(0: circumscribed circle)")
         if self.radius_m == 0:
             object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m, self.width_m))
+
+    def present(self, t_s: float) -> bool:
+        """Whether the obstacle is in the scene at time t (always, unless `track_lifetime`)."""
+        return not self.track_lifetime or self.track[0][0] <= t_s <= self.track[-1][0]
 
     def centre(self, t_s: float) -> np.ndarray:
         if self.track:
@@ -182,13 +196,14 @@ class Perception:
     def perceive(self, t_s: float, ego_xy: np.ndarray, psi: float, speed: float) -> np.ndarray:
         """Rows (n, 5) `(x, y, vx, vy, radius)` of the obstacles perceived at time t (latched)."""
         rows = []
-        for ob in self.obstacles:
+        here = [ob for ob in self.obstacles if ob.present(t_s)]
+        for ob in here:
             if ob.name not in self.seen_at_s and self._revealed(ob, t_s, ego_xy, psi, speed):
                 self.seen_at_s[ob.name] = t_s
                 if self.together:
                     for other in self.obstacles:
                         self.seen_at_s.setdefault(other.name, t_s)
-        for ob in self.obstacles:
+        for ob in here:
             if ob.name in self.seen_at_s:
                 rows.append([*ob.centre(t_s), *ob.velocity(t_s), ob.radius_m])
         return np.array(rows, dtype=float).reshape(-1, 5)

@@ -1,5 +1,6 @@
 """CommonRoad scenarios in and out (scenarios/commonroad_io.py) and recorded obstacle tracks."""
 
+import dataclasses
 import importlib.util
 import math
 from pathlib import Path
@@ -7,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from model.params import VehicleParams
 from model.path import ReferencePath
 from scenarios import catalog
 from scenarios.world import Obstacle
@@ -163,3 +165,150 @@ def test_a_fork_in_the_route_is_named(tmp_path):
 
     with pytest.raises(ValueError, match="lanelet 1 has 2 successors"):
         catalog.load(str(_write(tmp_path, fork)))
+
+
+# --- small files built with commonroad-io's API: one straight lane along +x, centre line at y = 0 -------
+def _straight_file(tmp_path, ego_x=0.0, ego_step=0, ego_heading=0.0, obstacles=(), xs=(0, 50, 100, 150, 200),
+                   goal=None):
+    from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+    from commonroad.common.util import Interval
+    from commonroad.geometry.shape import Rectangle
+    from commonroad.planning.goal import GoalRegion
+    from commonroad.planning.planning_problem import PlanningProblem, PlanningProblemSet
+    from commonroad.scenario.lanelet import Lanelet, LaneletNetwork, LaneletType
+    from commonroad.scenario.scenario import Location, Scenario, ScenarioID
+    from commonroad.scenario.state import CustomState, InitialState
+
+    pts = np.c_[np.asarray(xs, float), np.zeros(len(xs))]
+    net = LaneletNetwork()
+    net.add_lanelet(Lanelet(pts + [0, 1.75], pts, pts - [0, 1.75], 1, lanelet_type={LaneletType.URBAN}))
+    sc = Scenario(dt=0.1, scenario_id=ScenarioID(country_id="ZAM", map_name="Test", map_id=1))
+    sc.add_objects(net)
+    for ob in obstacles:
+        sc.add_objects(ob)
+    ego = InitialState(time_step=ego_step, position=np.array([ego_x, 0.0]), orientation=ego_heading,
+                       velocity=10.0, acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)
+    goal = goal or GoalRegion([CustomState(time_step=Interval(ego_step, ego_step + 100),
+                                           position=Rectangle(5.0, 3.5, np.array([180.0, 0.0]), 0.0))])
+    out = tmp_path / "straight.xml"
+    CommonRoadFileWriter(sc, PlanningProblemSet([PlanningProblem(1, ego, goal)]), author="t", affiliation="t",
+                         source="t", tags=set(), location=Location()).write_to_file(
+        str(out), OverwriteExistingFile.ALWAYS)
+    return out
+
+
+def _car(oid, x0_m, speed_mps, first_step, n_steps):
+    """A car driving along +x from x0 at `first_step` for `n_steps` steps of 0.1 s, then gone."""
+    from commonroad.geometry.shape import Rectangle
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
+    from commonroad.scenario.state import CustomState, InitialState
+    from commonroad.scenario.trajectory import Trajectory
+
+    shape = Rectangle(4.5, 1.9)
+    init = InitialState(time_step=first_step, position=np.array([x0_m, 0.0]), orientation=0.0,
+                        velocity=speed_mps, acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)
+    states = [CustomState(time_step=first_step + k, position=np.array([x0_m + speed_mps * 0.1 * k, 0.0]),
+                          orientation=0.0, velocity=speed_mps) for k in range(1, n_steps + 1)]
+    return DynamicObstacle(oid, ObstacleType.CAR, shape, init,
+                           TrajectoryPrediction(Trajectory(first_step + 1, states), shape))
+
+
+@pytest.mark.parametrize("ego_x", [40.0, 60.0])
+def test_the_path_starts_at_the_ego_on_either_side_of_a_vertex(ego_x, tmp_path):
+    sc = load_commonroad(_straight_file(tmp_path, ego_x=ego_x))  # vertices every 50 m
+    assert np.allclose(sc.path.point(0.0)[:2], [ego_x, 0.0], atol=1e-6)
+    assert sc.goal_s_m == pytest.approx(180.0 - ego_x, abs=0.05)
+
+
+def test_recorded_cars_exist_only_while_recorded(tmp_path):
+    from commonroad.common.file_reader import CommonRoadFileReader
+
+    xml = _straight_file(tmp_path, obstacles=[_car(20, 120.0, 10.0, 50, 30), _car(21, 20.0, 10.0, 0, 20)])
+    truth, _ = CommonRoadFileReader(str(xml)).open()
+    ours = {o.name: o for o in load_commonroad(xml).obstacles}
+    for oid in (20, 21):
+        ob = ours[f"car-{oid}"]
+        for t in (0.0, 1.0, 2.5, 6.0, 9.0):
+            occ = truth.obstacle_by_id(oid).occupancy_at_time(round(t / 0.1))
+            assert ob.present(t) == (occ is not None), (oid, t)
+            if occ is not None:
+                assert np.allclose(ob.centre(t), occ.shape.center, atol=1e-9)
+    from scenarios.metrics import clearance_m
+    from scenarios.world import Perception
+
+    gone = ours["car-21"]  # left at 2 s: neither seen nor collided with afterwards, where it stopped
+    assert clearance_m(40.0, 0.0, 0.0, 3.0, [gone], VehicleParams()) == math.inf
+    assert clearance_m(40.0, 0.0, 0.0, 1.9, [gone], VehicleParams()) < 0
+    seen = Perception([gone], reveal="always").perceive(3.0, np.array([0.0, 0.0]), 0.0, 10.0)
+    assert seen.shape == (0, 5)
+
+
+def test_a_rectangles_own_orientation_and_offset_are_kept(tmp_path):
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.geometry.shape import Rectangle
+    from commonroad.scenario.obstacle import ObstacleType, StaticObstacle
+    from commonroad.scenario.state import InitialState
+
+    def parked(oid, x, shape, heading=0.0):
+        return StaticObstacle(oid, ObstacleType.PARKED_VEHICLE, shape,
+                              InitialState(time_step=0, position=np.array([x, 0.0]), orientation=heading,
+                                           velocity=0.0))
+
+    xml = _straight_file(tmp_path, obstacles=[
+        parked(40, 100.0, Rectangle(4.0, 1.8, orientation=math.pi / 2)),  # across the lane
+        parked(41, 140.0, Rectangle(4.0, 1.8, center=np.array([2.0, 0.5])), heading=0.3)])
+    truth, _ = CommonRoadFileReader(str(xml)).open()
+    for ob in load_commonroad(xml).obstacles:
+        want = truth.obstacle_by_id(int(ob.name.rsplit("-", 1)[1])).occupancy_at_time(0).shape.vertices[:4]
+        got = ob.polygon(0.0)
+        # the same box: every corner of one is a corner of the other
+        assert all(np.min(np.linalg.norm(got - w, axis=1)) < 1e-9 for w in want), ob.name
+
+
+def test_a_problem_that_starts_later_counts_time_from_its_start(tmp_path):
+    from commonroad.common.file_reader import CommonRoadFileReader
+    from commonroad.common.solution import CommonRoadSolutionReader
+
+    xml = _straight_file(tmp_path, ego_step=20, obstacles=[_car(30, 50.0, 10.0, 0, 100)])
+    truth, _ = CommonRoadFileReader(str(xml)).open()
+    sc = load_commonroad(xml)
+    assert np.allclose(sc.obstacles[0].centre(0.0), truth.obstacle_by_id(30).occupancy_at_time(20).shape.center)
+    assert sc.duration_s == pytest.approx(10.0)
+    t = np.linspace(0.0, 3.0, 61)
+    trace = {"t_s": t, "x_m": 10 * t, "y_m": 0 * t, "psi_rad": 0 * t, "vx_mps": 10 + 0 * t, "vy_mps": 0 * t,
+             "r_radps": 0 * t, "steer_rad": 0 * t, "sideslip_rad": 0 * t}
+    states = CommonRoadSolutionReader.open(str(write_solution(xml, trace, tmp_path / "sol.xml"))) \
+        .planning_problem_solutions[0].trajectory.state_list
+    assert [states[0].time_step, states[-1].time_step] == [20, 50]
+
+
+def test_a_lanelet_goal_is_the_goal_lanelets_centre(tmp_path):
+    from commonroad.common.util import Interval
+    from commonroad.geometry.shape import Polygon, ShapeGroup
+    from commonroad.planning.goal import GoalRegion
+    from commonroad.scenario.state import CustomState
+
+    # the file keeps the lanelet's id, and commonroad-io reads the goal back as the lanelet's polygon
+    box = Polygon(np.array([[0.0, -1.75], [200.0, -1.75], [200.0, 1.75], [0.0, 1.75]]))
+    goal = GoalRegion([CustomState(time_step=Interval(0, 100), position=ShapeGroup([box]))],
+                      lanelets_of_goal_position={0: [1]})
+    sc = load_commonroad(_straight_file(tmp_path, ego_x=20.0, goal=goal))
+    assert sc.goal_s_m == pytest.approx(80.0, abs=0.05)  # lanelet 1 spans x = 0-200 m: its centre
+
+
+def test_a_start_orientation_off_the_lane_is_reported(tmp_path):
+    with pytest.warns(UserWarning, match=r"\+0.500 rad off the lane"):
+        load_commonroad(_straight_file(tmp_path, ego_heading=0.5))
+
+
+@pytest.mark.parametrize("edges, moved", [((3.5, -3.5), 0.0), ((4.0, -2.0), -0.125)])
+def test_export_centres_a_lane_on_the_path(edges, moved, tmp_path):
+    ours = catalog.load("dlc-ttc2.0")
+    road = ReferencePath(ours.path.segments, left_edge_m=edges[0], right_edge_m=edges[1])
+    notes = export_commonroad(dataclasses.replace(ours, path=road), tmp_path / "e.xml")
+    back = load_commonroad(tmp_path / "e.xml")
+    s = np.linspace(0.0, 200.0, 41)
+    offset = [back.path.lateral_offset(*road.point(float(si))[:2], float(si)) for si in s]
+    assert np.allclose(offset, -moved, atol=0.02)
+    assert any("lane centre" in n for n in notes) == (moved != 0.0)
