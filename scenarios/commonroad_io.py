@@ -300,8 +300,9 @@ def _check_heading(problem: Any, path: ReferencePath) -> None:
     _, _, phi = path.point(0.0)
     off = math.remainder(float(psi) - float(phi), 2.0 * math.pi)
     if abs(off) > HEADING_NOTE_RAD:
-        warnings.warn(f"planning problem {problem.planning_problem_id}: the start orientation {float(psi):.3f} "
-                      f"rad is {off:+.3f} rad off the lane's heading; the ego starts along the lane", stacklevel=3)
+        warnings.warn(f"planning problem {problem.planning_problem_id}: the start orientation "
+                      f"{float(psi):.3f} rad is {off:+.3f} rad off the lane's heading; the ego starts "
+                      "along the lane", stacklevel=3)
 
 
 def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
@@ -508,8 +509,8 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
     holding = next(i for i in range(lanes) if bounds[i] <= 0.0 <= bounds[i + 1])
     moved = 0.5 * (bounds[holding] + bounds[holding + 1])
     if abs(moved) > 1e-9:
-        notes.append(f"the road is too narrow for a {LANE_WIDTH_M} m lane centred on the path: the path's lane "
-                     f"centre, which an import follows, is {moved:+.2f} m off the path")
+        notes.append(f"the road is too narrow for a {LANE_WIDTH_M} m lane centred on the path: the path's "
+                     f"lane centre, which an import follows, is {moved:+.2f} m off the path")
     if scenario.occluders:
         notes.append(f"{len(scenario.occluders)} occluder(s) dropped (CommonRoad has no occlusion)")
     if scenario.reveal != "always":
@@ -546,7 +547,8 @@ def _map_name(name: str) -> str:
 def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str | Path) -> Path:
     """The ego's driven trajectory of a run on the CommonRoad file `xml_path` as a CommonRoad solution file
     `out` (single-track states: position, steer angle, speed, heading, yaw rate, sideslip, at the
-    scenario's time step, from the planning problem's start step; vehicle model ST, type BMW_320i, cost function JB1, the first planning problem).
+    scenario's time step, from the planning problem's start step; vehicle model ST, type BMW_320i, cost
+    function JB1, the first planning problem).
 
     `trace`: the run's trace (`trace.npz`: t_s, x_m, y_m, psi_rad, vx_mps, vy_mps, r_radps, steer_rad,
     sideslip_rad)."""
@@ -596,7 +598,8 @@ def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str 
         cr.scenario_id,
         [
             PlanningProblemSolution(
-                problem_id, VehicleModel.ST, VehicleType.BMW_320i, CostFunction.JB1, Trajectory(t0_step, states)
+                problem_id, VehicleModel.ST, VehicleType.BMW_320i, CostFunction.JB1,
+                Trajectory(t0_step, states),
             )
         ],
     )

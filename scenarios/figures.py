@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-
 from pathlib import Path
 
 import numpy as np
@@ -64,8 +63,9 @@ def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[
     middle = (first + n - 1) // 2
     if scenario is not None and scenario.obstacles and first < n - 1:
         tr = result.trace
-        gap = [min((float(np.hypot(*(np.array([tr["x_m"][k], tr["y_m"][k]]) - ob.centre(float(tr["t_s"][k])))))
-                    for ob in scenario.obstacles if ob.present(float(tr["t_s"][k]))), default=math.inf)
+        t = [float(v) for v in tr["t_s"]]
+        here = [[ob.centre(t[k]) for ob in scenario.obstacles if ob.present(t[k])] for k in range(n)]
+        gap = [min((math.hypot(tr["x_m"][k] - c[0], tr["y_m"][k] - c[1]) for c in here[k]), default=math.inf)
                for k in range(first, n)]
         middle = first + int(np.argmin(gap))
     return sorted({first, middle, n - 1})

@@ -60,8 +60,8 @@ class Obstacle:
             track[:, 3] = np.unwrap(track[:, 3])
             object.__setattr__(self, "track", tuple(map(tuple, track.tolist())))
         if not isinstance(self.track_lifetime, bool):
-            raise ValueError(f"Obstacle {self.name!r}: track_lifetime = {self.track_lifetime!r} must be true or "
-                             "false")
+            raise ValueError(f"Obstacle {self.name!r}: track_lifetime = {self.track_lifetime!r} must be true "
+                             "or false")
         if self.track_lifetime and not self.track:
             raise ValueError(f"Obstacle {self.name!r}: track_lifetime needs a track")
         for f in fields(self):

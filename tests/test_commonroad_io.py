@@ -273,7 +273,8 @@ def test_a_problem_that_starts_later_counts_time_from_its_start(tmp_path):
     xml = _straight_file(tmp_path, ego_step=20, obstacles=[_car(30, 50.0, 10.0, 0, 100)])
     truth, _ = CommonRoadFileReader(str(xml)).open()
     sc = load_commonroad(xml)
-    assert np.allclose(sc.obstacles[0].centre(0.0), truth.obstacle_by_id(30).occupancy_at_time(20).shape.center)
+    at_start = truth.obstacle_by_id(30).occupancy_at_time(20).shape.center
+    assert np.allclose(sc.obstacles[0].centre(0.0), at_start)
     assert sc.duration_s == pytest.approx(10.0)
     t = np.linspace(0.0, 3.0, 61)
     trace = {"t_s": t, "x_m": 10 * t, "y_m": 0 * t, "psi_rad": 0 * t, "vx_mps": 10 + 0 * t, "vy_mps": 0 * t,
