@@ -63,7 +63,7 @@ from mmppi.modes import (
 from mmppi.plan import ModeResult, ModeStats, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import MPPISettings
-from mmppi.task import ControllerTask
+from mmppi.task import ControllerTask, obstacle_rows
 from mmppi.weights import TemperatureRule, overall_ess
 from mmppi.workspace import RolloutWorkspace, to_host
 from model.params import CostWeights, Limits, VehicleParams
@@ -230,10 +230,10 @@ class _SamplingController:
         if x.shape != (NX,):
             raise ValueError(f"state must have shape ({NX},) = [X, Y, psi, vx, vy, r, theta, delta, ax], "
                              f"got {x.shape}")
+        obstacles = obstacle_rows(obstacles)
         if not np.all(np.isfinite(x)):
             return self._fallback(x, "non-finite state", t0)
         try:
-            obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
             return self._step(x, obstacles, path, v_ref_mps, t0)
         except Exception as err:  # noqa: BLE001 - the control loop must go on: flagged braking fallback
             why = f"{type(err).__name__}: {err}"

@@ -8,7 +8,10 @@ flagged `fallback=True` with the solver's status; without a previous plan, maxim
 steering held. A solve that stops at IPOPT's iteration or time limit (`NLPSettings.unconverged = "best"`,
 the default) applies the better of its last iterate and that fallback, both rolled out from the state on
 the model: an overlap-free one before an overlapping one, then the lower smooth cost; an applied iterate
-is flagged `converged=False`, not `fallback`; either way the next solve starts from that iterate. With
+is flagged `converged=False`, not `fallback`; either way the next solve starts from that iterate. An RTI
+step whose line search kept its guess is judged alike, the guess against maximum braking, and the next
+step starts from the plan applied: the same guess would give the same QP and the plan would never change
+(`_stalled_step`). With
 `max_wall_time_s` at the control period this is IPOPT as a real-time controller
 (`examples/nlp_realtime.toml`). The step returns the same `Plan` as the MPPI controllers. See docs/nlp.md.
 """
@@ -26,7 +29,7 @@ from mmppi.modes import most_critical, shifted
 from mmppi.nlp_problem import make_solver, transcribe
 from mmppi.plan import ModeResult, Plan
 from mmppi.settings import ControllerSettings
-from mmppi.task import ControllerTask
+from mmppi.task import ControllerTask, obstacle_rows
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX
@@ -68,6 +71,8 @@ class NLPSettings(ControllerSettings):
         safety-distance penalty); False: the obstacles are penalties only (docs/nlp.md).
     unconverged: what an IPOPT solve stopped at its iteration or time limit applies: "best" (default) the
         better of its last iterate and the fallback (module docstring), "fallback" always the fallback.
+        Likewise an RTI step whose line search kept its guess: the better of the guess and maximum
+        braking, or braking.
     """
 
     TOML_TABLE: ClassVar[str] = "nlp"
@@ -106,6 +111,9 @@ class NLPSettings(ControllerSettings):
             raise bad("max_iter", "None or an integer >= 1")
         if self.solver == "sqp-rti" and it not in (None, 1):
             raise bad("max_iter", "None or 1 with solver 'sqp-rti' (one QP per control step)")
+        if self.solver == "sqp-rti" and self.warm_start is not True:
+            # one QP step from zero inputs each time, inside a trust region of a third of the limits
+            raise bad("warm_start", "true with solver 'sqp-rti' (each step improves the previous plan)")
         for name in ("max_wall_time_s", "max_cpu_time_s", "tol", "acceptable_tol", "rti_hessian_floor",
                      "rti_slack_weight"):
             value = getattr(self, name)
@@ -267,7 +275,7 @@ class NLPController:
         if x.shape != (NX,):
             raise ValueError(f"state must have shape ({NX},) = [X, Y, psi, vx, vy, r, theta, delta, ax], "
                              f"got {x.shape}")
-        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+        obstacles = obstacle_rows(obstacles)
         if not np.all(np.isfinite(x)):
             return self._fallback(x, np.zeros((0, 5)), None, "non-finite state", shift, timings, t0)
         p, obs = self.task.params(x, obstacles, path, v_ref_mps)
@@ -278,7 +286,8 @@ class NLPController:
             res = self.solver(x0=w0, p=np.r_[x, p], lbx=self.lbw, ubx=self.ubw, lbg=self.problem.lbg,
                               ubg=self.problem.ubg, **duals)
             stats = self.solver.stats()
-        except RuntimeError as err:  # never raise inside the control loop for a solver error
+        except (RuntimeError, np.linalg.LinAlgError) as err:  # never raise inside the control loop for a
+            # solver error (IPOPT's, or the RTI's eigen-decomposition on an extreme state)
             timings["solve"] = 1e3 * (time.perf_counter() - t)
             return self._fallback(x, obs, p, f"solver error: {err}", shift, timings, t0)
         timings["solve"] = 1e3 * (time.perf_counter() - t)
@@ -288,21 +297,48 @@ class NLPController:
         if ok and not (np.all(np.isfinite(w)) and math.isfinite(cost)):
             status, ok = "non-finite solution", False
         timings["iterations"] = float(stats.get("iter_count", float("nan")))
+        for phase in ("preparation", "feedback"):  # sqp-rti
+            if f"t_{phase}_ms" in stats:
+                timings[phase] = float(stats[f"t_{phase}_ms"])
         if not ok and ns.solver == "ipopt" and ns.unconverged == "best" and status in LIMIT_STATUS \
                 and np.all(np.isfinite(w)):
             return self._stopped_solve(x, obs, p, w, res, status, shift, timings, t0)
+        if ok and ns.solver == "sqp-rti" and stats.get("step_size") == 0.0:
+            return self._stalled_step(x, obs, p, w, status, timings, t0)
         if not ok:
             return self._fallback(x, obs, p, status, shift, timings, t0)
         X, U = self.problem.unpack(w)
         self._keep_duals(res)
-        for phase in ("preparation", "feedback"):  # sqp-rti
-            if f"t_{phase}_ms" in stats:
-                timings[phase] = float(stats[f"t_{phase}_ms"])
         return self._plan(x, obs, U, X, cost, False, status, timings, t0)
 
     def _keep_duals(self, res: dict[str, Any]) -> None:
         self.lam_w, self.lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()
         self.solved_last = True
+
+    def _stalled_step(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray, w: np.ndarray, status: str,
+                      timings: dict[str, float], t0: float) -> Plan:
+        """An RTI step whose line search kept its guess (every QP step raised the merit). The same guess
+        would give the same QP at the next step, so the plan would never change again: the guess is judged
+        against maximum braking (steering held) as a stopped solve's iterate against the fallback
+        (`prefer_iterate`; `unconverged = "fallback"`: braking), and the next step starts from the plan
+        applied."""
+        tr = self.problem
+        _, U_guess = tr.unpack(w)
+        U_guess = np.clip(U_guess, self.u_lo, self.u_hi)
+        U_brake = np.clip(self.task.braking_sequence(x, self.settings.horizon), self.u_lo, self.u_hi)
+        X_g, J_g = tr.roll(x, U_guess, p)
+        X_b, J_b = tr.roll(x, U_brake, p)
+        if not np.all(np.isfinite(X_g)):
+            J_g = math.nan
+        status = f"{status}: every step raised the merit"
+        keep = self.settings.unconverged == "best" and prefer_iterate(
+            tr.min_overlap_margin(X_g, p) >= 0, J_g, tr.min_overlap_margin(X_b, p) >= 0, J_b)
+        if not keep:
+            return self._fallback(x, obs, p, f"{status}; braking applied (cost {J_b:.4g} against the "
+                                  f"guess's {J_g:.4g})", True, timings, t0, rolled=(U_brake, X_b, J_b))
+        self.solved_last = False
+        return self._plan(x, obs, U_guess, X_g, J_g, False, f"{status}; the guess is kept (cost {J_g:.4g} "
+                          f"against braking's {J_b:.4g})", timings, t0, converged=False)
 
     def _stopped_solve(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray, w: np.ndarray,
                        res: dict[str, Any], status: str, shift: bool, timings: dict[str, float],

@@ -175,7 +175,10 @@ class RealTimeIteration:
         dU = v[:n]
         U_new, X_new, cost, alpha = self._line_search(x_meas, pv, U, dU.reshape(T, NU), lbx[iu], ubx[iu])
         ok = solved and bool(np.all(np.isfinite(X_new))) and np.isfinite(cost)
-        status = f"RTI step (alpha {alpha:g})" if ok else f"QP failed: {qp_status}"
+        if ok:
+            status = f"RTI step (alpha {alpha:g})"
+        else:
+            status = f"QP failed: {qp_status}" if not solved else "RTI step: non-finite rollout or cost"
         t2 = time.perf_counter()
         self._stats = {"return_status": status, "success": ok, "iter_count": 1, "step_size": alpha,
                        "qp_iterations": qp_iterations,

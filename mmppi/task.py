@@ -5,6 +5,7 @@ sequence of a fallback. Every controller here *holds* one `ControllerTask` (`ctl
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 
@@ -14,6 +15,19 @@ from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX, Input, State
 
+
+def obstacle_rows(obstacles: Any) -> np.ndarray:
+    """Perceived obstacles as float rows (n, 5) `(x, y, vx, vy, radius)`: one row of 5, or (n, 5), or
+    empty. Another width is a ValueError: reshaping, say, five rows of four into rows of five would
+    scramble them into obstacles nobody perceived."""
+    obs = np.asarray(obstacles, dtype=float)
+    if obs.size == 0:
+        return obs.reshape(0, 5)
+    if obs.ndim == 1 and obs.shape == (5,):
+        return obs.reshape(1, 5)
+    if obs.ndim != 2 or obs.shape[1] != 5:
+        raise ValueError(f"obstacles must be rows (n, 5) of (x, y, vx, vy, radius), got shape {obs.shape}")
+    return obs
 
 class ControllerTask:
     """Task parameters and their packing into `p` (see `model.layout`). Packing never changes the task."""

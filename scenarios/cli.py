@@ -110,10 +110,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
     faults = _faults(args.fault, args.mu)
     _check_path_slots(scenario, [args.controller], mppi, nlp)
-    idle = sorted(set(overrides) & MMPPI_ONLY_SETTINGS) if args.controller in ("mppi", "mppi-zero") else []
-    if idle:
-        log.warning(f"note: {', '.join(idle)} only change(s) MMPPI: the {args.controller} baseline has "
-                    "no modes")
+    for note in unread_settings(args.controller, overrides):
+        log.warning(f"note: {note}")
     out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
                   args.speed, args.plant, args.latency, out, faults=faults,
@@ -224,9 +222,25 @@ def _nlp_for(args: argparse.Namespace, user):
     return user.settings.nlp.replace(solver=args.nlp_solver) if args.nlp_solver else user.settings.nlp
 
 
+#: the settings every controller shares (`ControllerSettings`): --setting applies them to the NLP MPC too
+SHARED_SETTINGS = frozenset({"horizon", "dt_s", "n_obstacles", "n_path_segments", "tcpa_threshold_s",
+                             "dcpa_gate"})
 #: MPPISettings fields that only MultiModalMPPI reads (the baselines sample one Gaussian, no modes)
 MMPPI_ONLY_SETTINGS = frozenset({"mode_split", "combination", "guard_tolerance", "mode_relief",
                                  "combine_temperature", "evasive_lateral_share", "sampler"})
+
+
+def unread_settings(controller: str, overrides: dict[str, object]) -> list[str]:
+    """Notes on --setting / [mppi] values that `controller` does not read."""
+    if controller in ("mppi", "mppi-zero"):
+        idle = sorted(set(overrides) & MMPPI_ONLY_SETTINGS)
+        why = f"MMPPI: the {controller} baseline has no modes"
+    elif controller == "nlp":
+        idle = sorted(set(overrides) - SHARED_SETTINGS)
+        why = "the sampling controllers, not the NLP MPC (its own settings: --nlp-settings)"
+    else:
+        idle = []
+    return [f"{', '.join(idle)} only change(s) {why}"] if idle else []
 
 
 def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tuple:
@@ -244,6 +258,12 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
         except ValueError as err:
             raise ValueError(f"--samples {args.samples}: {err}") from None
     nlp = _nlp_for(args, user)
+    shared = {k: v for k, v in overrides.items() if k in SHARED_SETTINGS}
+    if shared:  # the settings every controller has apply to the NLP MPC too (--setting wins, as for MPPI)
+        try:
+            nlp = nlp.replace(**shared)
+        except ValueError as err:
+            raise ValueError(f"--setting: {err}") from None
     for settings in (mppi, nlp):  # a period the plant cannot run, before anything is written
         if settings is not None:
             plant_steps_per_period(settings.dt_s)

@@ -193,7 +193,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     if optimality and controller != "nlp":
         from scenarios.optimality import OptimalityCheck
 
-        checker = OptimalityCheck(**task_kwargs(believed, task))
+        checker = OptimalityCheck(getattr(ctl, "settings", None), **task_kwargs(believed, task))
     if isinstance(plant, str):
         sim = make_plant(plant, world, faults.steer_rate_scale)
     else:

@@ -25,10 +25,19 @@ AT_OPTIMUM = 1e-3
 class OptimalityCheck:
     """Call `check(x, obstacles, u_plan)` once per control step; `arrays()` and `summary()` at the end."""
 
-    def __init__(self, **task: Any) -> None:
-        from mmppi.nlp import NLPController, NLPSettings
+    def __init__(self, controller_settings: Any = None, **task: Any) -> None:
+        """`controller_settings`: the checked controller's settings; the NLP takes their shared fields
+        (`ControllerSettings`: horizon, step, obstacle and path slots, ...) so that it scores the same
+        horizon on the same model, and NLPSettings' defaults for what they lack."""
+        import dataclasses
 
-        self.nlp = NLPController(NLPSettings(max_wall_time_s=math.inf, unconverged="fallback"), **task)
+        from mmppi.nlp import NLPController, NLPSettings
+        from mmppi.settings import ControllerSettings
+
+        shared = {f.name: getattr(controller_settings, f.name) for f in dataclasses.fields(ControllerSettings)
+                  if hasattr(controller_settings, f.name)}
+        settings = NLPSettings(**shared, max_wall_time_s=math.inf, unconverged="fallback")
+        self.nlp = NLPController(settings, **task)
         self.plan_cost: list[float] = []
         self.optimum: list[float] = []
 

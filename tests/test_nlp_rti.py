@@ -141,3 +141,87 @@ def test_nlp_bench_reports_every_variant():
     for r in rows:
         assert r["median_ms"] > 0 and r["iterations"] >= 1 and r["ms_per_iteration"] > 0, r
     assert all("function_evaluations_ms" in r for r in rows if "ipopt" in r["name"])
+
+
+def _revealed_ahead(ctl, y_obstacle_m):
+    """Twenty steps of free driving at 20 m/s on the controller's own prediction, then an obstacle 30 m
+    ahead, `y_obstacle_m` left of the lane centre: (state, obstacle rows)."""
+    x = np.zeros(NX)
+    x[State.VX] = 20.0
+    for _ in range(20):
+        x = ctl.step(x).x_plan[1].copy()
+    return x, np.array([[x[State.X] + 30.0, y_obstacle_m, 0.0, 0.0, 0.7]])
+
+
+def test_a_stalled_rti_step_is_judged_against_braking():
+    """Linearised about the straight-ahead plan, the QP step swerves off the road and raises the merit at
+    every step size: the line search keeps the guess, which would give the same QP forever (the car drove
+    into the obstacle, every step reported converged). Now the guess is judged against braking."""
+    ctl = NLPController(NLPSettings(solver="sqp-rti"), v_ref_mps=20.0)
+    x, obs = _revealed_ahead(ctl, 0.3)
+    first = ctl.step(x, obs)
+    assert "every step raised the merit; braking applied" in first.status and first.fallback, first.status
+    assert np.allclose(first.u_plan, np.clip(ctl.task.braking_sequence(x, T), ctl.u_lo, ctl.u_hi))
+    executed = [x]
+    for _ in range(50):
+        plan = ctl.step(executed[-1], obs)
+        executed.append(plan.x_plan[1].copy())
+    X = np.array(executed)
+    veh = ctl.vehicle
+    gap = min(np.hypot(X[:, State.X] + o * np.cos(X[:, State.PSI]) - obs[0, 0],
+                       X[:, State.Y] + o * np.sin(X[:, State.PSI]) - obs[0, 1]).min()
+              for o in veh.ego_circle_offsets_m) - veh.ego_radius_m - obs[0, 4]
+    assert gap > 0, gap  # the next steps start from the braking plan and improve it
+    never = NLPController(NLPSettings(solver="sqp-rti", unconverged="fallback"), v_ref_mps=20.0)
+    x, obs = _revealed_ahead(never, 0.3)
+    assert never.step(x, obs).fallback
+
+
+def test_rti_falls_back_on_an_extreme_state_instead_of_raising(rti):
+    x, _ = obstacle_problem()
+    rti.reset()
+    rti.step(x)
+    x[State.VX] = 1e200  # a glitching estimate: its eigen-decomposition does not converge
+    plan = rti.step(x)
+    assert plan.fallback and plan.status.startswith("solver error"), plan.status
+
+
+def test_rti_needs_its_warm_start_and_rows_of_five_obstacles(rti):
+    with pytest.raises(ValueError, match="NLPSettings.warm_start"):
+        NLPSettings(solver="sqp-rti", warm_start=False)
+    x, obs = obstacle_problem()
+    with pytest.raises(ValueError, match=r"rows \(n, 5\).*\(5, 4\)"):
+        rti.step(x, np.zeros((5, 4)))  # the radius forgotten: 20 numbers are not 4 obstacles
+    assert not rti.step(x, obs[0]).fallback  # one row of five is one obstacle
+
+
+def test_optimality_check_takes_the_controllers_horizon_and_step():
+    from mmppi.settings import MPPISettings
+    from scenarios.optimality import OptimalityCheck
+
+    check = OptimalityCheck(MPPISettings(horizon=40, dt_s=0.1, n_obstacles=3), v_ref_mps=20.0)
+    s = check.nlp.settings
+    assert (s.horizon, s.dt_s, s.n_obstacles) == (40, 0.1, 3)
+    x, obs = obstacle_problem()
+    check.check(x, obs, np.zeros((40, NU)))  # was a shape error: the NLP had the default 50 steps
+    assert check.summary()["solved"] == 1
+
+
+def test_setting_applies_the_shared_settings_to_the_nlp():
+    import dataclasses
+
+    from mmppi.settings import ControllerSettings
+    from scenarios import cli
+    from scenarios.user_files import UserFiles
+
+    assert cli.SHARED_SETTINGS == {f.name for f in dataclasses.fields(ControllerSettings)}
+    args = cli.build_parser().parse_args(["run", "dlc-ttc2.0", "--controller", "nlp", "--setting",
+                                          "horizon=20", "--setting", "temperature=30"])
+    mppi, nlp, overrides = cli._settings_for(args, UserFiles.load(None, None), sampling=False)
+    assert nlp.horizon == 20 and mppi.horizon == 20 and mppi.temperature == 30
+    assert cli.unread_settings("nlp", overrides) == [
+        "temperature only change(s) the sampling controllers, not the NLP MPC (its own settings: "
+        "--nlp-settings)"]
+    assert cli.unread_settings("mppi", {"mode_split": [1, 0, 0, 0], "horizon": 20}) == [
+        "mode_split only change(s) MMPPI: the mppi baseline has no modes"]
+    assert cli.unread_settings("mmppi", overrides) == []
