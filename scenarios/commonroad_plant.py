@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from scenarios.actuators import SecondOrderActuator
-from scenarios.plant import PlantState, footprint, require_finite, rk4_step
+from scenarios.plant import PlantState, footprint, require_finite, rk4_step, whole_steps
 from scenarios.plant_params import GRAVITY_MPS2, ChassisParams, PlantParams
 
 #: The requirement string of the optional extra.
@@ -178,10 +178,11 @@ class CommonRoadPlant:
             self._loc = self.t_s
 
     def advance(self, steer_cmd_rad: float, accel_cmd_mps2: float, duration_s: float) -> None:
-        """round(duration_s / dt_s) steps with the commands held. Non-finite arguments raise ValueError."""
+        """duration_s / dt_s steps with the commands held. Non-finite arguments, a negative duration or
+        one that is not a whole number of steps raise ValueError."""
         require_finite("CommonRoadPlant.advance", steer_cmd_rad=steer_cmd_rad, accel_cmd_mps2=accel_cmd_mps2,
                        duration_s=duration_s)
-        for _ in range(round(duration_s / self.dt_s)):
+        for _ in range(whole_steps(duration_s, self.dt_s, "CommonRoadPlant.advance")):
             self._step(steer_cmd_rad, accel_cmd_mps2)
 
     @property

@@ -128,6 +128,16 @@ def rk4_step(f, x: list[float], h: float) -> list[float]:
 _DEFAULT_CHASSIS = ChassisParams()
 
 
+def whole_steps(duration_s: float, dt_s: float, where: str) -> int:
+    """The number of plant steps in `duration_s`: a whole number (to 1e-6 of a step), >= 0, else ValueError
+    (a rounded count would silently drop or add time: 0.4 ms at dt = 1 ms ran no step at all)."""
+    n = duration_s / dt_s
+    if duration_s < 0 or abs(n - round(n)) > 1e-6:
+        raise ValueError(f"{where}: duration_s = {duration_s!r} must be >= 0 and a whole number of plant "
+                         f"steps of {dt_s:g} s")
+    return round(n)
+
+
 def require_finite(where: str, **values: float) -> None:
     """Raise ValueError naming the first of `values` (argument name -> value) that is not a finite number.
 
@@ -336,11 +346,11 @@ class DoubleTrackPlant:
                 self._loc = self.t_s
 
     def advance(self, steer_cmd_rad: float, accel_cmd_mps2: float, duration_s: float) -> None:
-        """round(duration_s / dt_s) steps with the commands held (zero-order hold). Non-finite arguments
-        raise ValueError."""
+        """duration_s / dt_s steps with the commands held (zero-order hold). Non-finite arguments, a
+        negative duration, or one that is not a whole number of steps raise ValueError."""
         require_finite("DoubleTrackPlant.advance", steer_cmd_rad=steer_cmd_rad, accel_cmd_mps2=accel_cmd_mps2,
                        duration_s=duration_s)
-        for _ in range(round(duration_s / self.dt_s)):
+        for _ in range(whole_steps(duration_s, self.dt_s, "DoubleTrackPlant.advance")):
             self._step(steer_cmd_rad, accel_cmd_mps2)
 
     @property
@@ -350,7 +360,7 @@ class DoubleTrackPlant:
             inp = self._inputs()
             s = self._s
             ds, forces, (ax, ay) = self._deriv(s, inp, aux=True)
-            fz = np.array([f[0] for f in forces])
+            fz = np.array([max(f[0], 0.0) for f in forces])  # a lifted wheel carries 0, as its tyre sees
             usage = np.array([math.hypot(fx, fy) / (self._mu * max(z, 1.0)) for z, fx, fy in forces])
             vx, vy = s[3], s[4]
             self._cached = PlantState(

@@ -255,6 +255,10 @@ class AbsParams(_Checked):
         self._require(self.min_speed_mps >= 0, "min_speed_mps", ">= 0")
 
 
+#: largest plant step per brake sign-smoothing speed [s^2/rad] (`PlantParams._validate`): |lambda dt| <= 1.6
+MAX_DT_PER_WHEEL_EPS = 0.002
+
+
 @dataclass(frozen=True)
 class PlantParams(_Checked):
     """Everything the double-track plant needs."""
@@ -273,4 +277,13 @@ class PlantParams(_Checked):
 
     def _validate(self) -> None:
         self._require(0 < self.dt_s <= 0.005, "dt_s", "in (0, 0.005] s (the tyre modes need <= 5 ms)")
+        # the braked wheel's sign smoothing is the stiffest mode, about 0.8 / wheel_speed_eps [1/ms] at full
+        # braking: above this ratio RK4 turns it into a limit cycle and a car braked at rest creeps (3 ms at
+        # eps 1 rad/s: 0.4 mm in 10 s; 5 ms: 0.6 m, 0.06 m/s)
+        ratio = self.dt_s / self.chassis.wheel_speed_eps_radps
+        if ratio > MAX_DT_PER_WHEEL_EPS:
+            raise ValueError(f"PlantParams: dt_s / chassis.wheel_speed_eps_radps = {self.dt_s:g} / "
+                             f"{self.chassis.wheel_speed_eps_radps:g} must be <= {MAX_DT_PER_WHEEL_EPS:g} "
+                             "s^2/rad (the braked wheels' sign smoothing is unstable beyond: a car braked at "
+                             "rest creeps)")
         self._positive("spin_sideslip_rad", "spin_min_speed_mps")

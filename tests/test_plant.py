@@ -169,6 +169,39 @@ def test_braking_to_a_stop_then_holding_stays_stopped():
     assert abs(plant.state.x_m - x_stop) < 0.05
 
 
+def test_a_step_that_lets_a_braked_car_creep_is_refused_and_the_largest_allowed_holds_still():
+    with pytest.raises(ValueError, match="dt_s / chassis.wheel_speed_eps_radps"):
+        PlantParams(dt_s=0.005)  # a 5 ms step crept 0.6 m in 10 s braked at rest
+    with pytest.raises(ValueError, match="dt_s / chassis.wheel_speed_eps_radps"):
+        PlantParams(chassis=ChassisParams(wheel_speed_eps_radps=0.2))
+    plant = DoubleTrackPlant(PlantParams(dt_s=0.002), mu=1.0)
+    plant.reset(speed_mps=10.0)
+    plant.advance(0.0, -11.0, 3.0)
+    x_stop = plant.state.x_m
+    plant.advance(0.0, -11.0, 10.0)
+    assert abs(plant.state.x_m - x_stop) < 1e-4
+
+
+def test_advance_takes_a_whole_number_of_steps():
+    plant = DoubleTrackPlant(mu=1.0)
+    plant.reset(speed_mps=10.0)
+    for bad in (-5.0, 0.0004, 0.0505):
+        with pytest.raises(ValueError, match="whole number of plant steps"):
+            plant.advance(0.0, 0.0, bad)
+    plant.advance(0.0, 0.0, 0.05)
+    assert plant.state.t_s == pytest.approx(0.05)
+
+
+def test_a_lifted_wheel_reports_no_negative_load():
+    plant = DoubleTrackPlant(mu=1.2)
+    plant.reset(speed_mps=25.0)
+    lowest = math.inf
+    for k in range(3000):  # a hard turn-in with full braking on a grippy road
+        plant.step(0.3 if k > 200 else 0.0, -11.0 if k > 400 else 0.0)
+        lowest = min(lowest, float(plant.state.normal_load_n.min()))
+    assert lowest >= 0.0
+
+
 def test_pulling_away_from_rest():
     plant = DoubleTrackPlant(mu=1.0)
     plant.reset(speed_mps=0.0)
