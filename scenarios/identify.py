@@ -39,6 +39,10 @@ from model.params import GRAVITY_MPS2
 STEADY_YAW_ACCEL, STEADY_SIDESLIP_RATE = 0.05, 0.01
 #: a ramp ends when the sideslip exceeds this [rad]
 SATURATED_SIDESLIP_RAD = math.radians(8.0)
+#: a ramp must reach this share of mu g: below it the tyres were far from their limit and the peak friction
+#: is not identifiable (at low speed the kinematic sideslip l_r delta / L passes 8 deg first: at 4 m/s the
+#: ramp stopped at 0.16 mu g and the fit ran to its bound, 2.0 mu, with no warning)
+MIN_SATURATION_SHARE = 0.75
 
 
 @dataclass(frozen=True)
@@ -149,12 +153,20 @@ def fit_fiala(runs: list[Manoeuvre], plant_params: Any = None) -> Identified:
 
 def identify(mus: tuple[float, ...] = (1.0, 0.5), speed_mps: float = 15.0, ramp_degps: float = 0.5,
              progress: Any = None) -> tuple[Identified, list[Manoeuvre]]:
-    """Run the ramps and fit; `progress(text)` after each ramp."""
+    """Run the ramps and fit; `progress(text)` after each ramp. A ramp that stops below
+    `MIN_SATURATION_SHARE` mu g is a ValueError (the peak friction would be a guess)."""
     runs = []
     for mu in mus:
         runs.append(circular_ramp(mu, speed_mps, ramp_degps))
+        m = runs[-1]
+        reached = float(np.abs(m.ay_mps2).max()) / (mu * GRAVITY_MPS2)
+        if reached < MIN_SATURATION_SHARE:
+            raise ValueError(f"mu {mu:g} at {speed_mps:g} m/s: the ramp reached a_y = "
+                             f"{np.abs(m.ay_mps2).max():.2f} m/s^2, {reached:.2f} mu g, when it stopped "
+                             f"(sideslip {math.degrees(np.abs(m.sideslip_rad).max()):.1f} deg): the tyres "
+                             f"did not approach their limit (>= {MIN_SATURATION_SHARE} mu g needed), so the "
+                             "peak friction cannot be fitted; use a higher --speed")
         if progress:
-            m = runs[-1]
             progress(f"  mu {mu:.2f}: {len(m.ay_mps2)} quasi-steady samples, a_y up to {m.ay_mps2.max():.2f} "
                      f"m/s^2, sideslip up to {math.degrees(np.abs(m.sideslip_rad).max()):.1f} deg")
     return fit_fiala(runs), runs

@@ -53,11 +53,15 @@ def test_vehicle_file_round_trip(identified, tmp_path):
     assert veh.mu == 0.5  # the road's friction: the file sets none
 
 
-def test_identify_command_errors(capsys):
+def test_identify_command_errors(capsys, tmp_path):
     from scenarios.cli import main
 
     assert main(["identify", "--mu", "5"]) == 2
     assert "--mu" in capsys.readouterr().err
+    # at 4 m/s the kinematic sideslip ends the ramp at 0.16 mu g: no peak friction can be fitted from that
+    assert main(["identify", "--speed", "4", "--mu", "1", "--out", str(tmp_path / "car.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "0.16 mu g" in err and "use a higher --speed" in err and not (tmp_path / "car.toml").exists()
 
 
 def test_the_shipped_identified_vehicle_is_what_identify_writes(identified, tmp_path):
