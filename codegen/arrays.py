@@ -53,6 +53,10 @@ def int_array(xp: Any, name: str, a: Any, shape: tuple[int | None, ...], what: s
     if arr.dtype.kind not in "iu":
         raise ValueError(f"{name}: expected an integer array of shape {what}, got dtype {arr.dtype}")
     _check_shape(name, arr.shape, shape, what)
+    if arr.dtype.itemsize > 4 or arr.dtype == np.uint32:  # 2**32 would wrap to 0 and pass the range check
+        lo, hi = np.iinfo(np.int32).min, np.iinfo(np.int32).max
+        if arr.size and (int(arr.min()) < lo or int(arr.max()) > hi):
+            raise ValueError(f"{name}: entries beyond int32, range [{int(arr.min())}, {int(arr.max())}]")
     return xp.ascontiguousarray(arr, dtype=np.int32)
 
 
@@ -151,9 +155,11 @@ def rollout_out(
         if s is None:
             continue
         a = getattr(out, n)
-        if a is None or tuple(a.shape) != s or a.dtype != np.dtype(dtype) or not a.flags.c_contiguous:
+        if a is None or tuple(a.shape) != s or a.dtype != np.dtype(dtype) or not a.flags.c_contiguous \
+                or not _writeable(a):
             got = None if a is None else (tuple(a.shape), str(a.dtype))
-            raise ValueError(f"out.{n}: expected a C-contiguous {dtype} array of shape {s}, got {got}")
+            raise ValueError(f"out.{n}: expected a C-contiguous, writeable {dtype} array of shape {s}, got "
+                             f"{got}")
         if not isinstance(a, xp.ndarray):
             raise ValueError(f"out.{n}: expected a {xp.__name__} array, got {type(a).__name__}")
     return RolloutResult(out.cost, out.u_used if want_u else None, out.traj if want_traj else None)
@@ -191,6 +197,11 @@ def check_map_args(xp: Any, sig: Signature, dtype: str, inputs: tuple[Any, ...])
     return (n or 0), flat
 
 
+def _writeable(a: Any) -> bool:
+    """numpy: its writeable flag (the kernels would write into a read-only array); CuPy has none."""
+    return bool(getattr(a.flags, "writeable", True))
+
+
 def _shape_ok(got: tuple[int, ...], want: tuple[int | None, ...]) -> bool:
     return len(got) == len(want) and all(w is None or w == g for w, g in zip(want, got, strict=False))
 
@@ -206,11 +217,11 @@ def map_outputs(xp: Any, sig: Signature, dtype: str, n: int, out: Any) -> list[A
         if (
             a.dtype != np.dtype(dtype)
             or not a.flags.c_contiguous
-            or a.size != n * io.numel
-            or a.shape[0] != n
+            or tuple(a.shape) != (n, io.numel)  # (N, nrow, ncol) would be filled column-major, scrambled
+            or not _writeable(a)
         ):
             raise ValueError(
-                f"out[{io.name}]: expected a C-contiguous {dtype} array of shape "
+                f"out[{io.name}]: expected a C-contiguous, writeable {dtype} array of shape "
                 f"(N, {io.numel}) with N={n}, got {tuple(a.shape)} {a.dtype}"
             )
         bufs.append(a.reshape(n, io.numel))

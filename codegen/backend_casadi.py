@@ -7,7 +7,8 @@ Map: ``fn.map(N)``. Rollout: a single-sample CasADi Function built by looping ``
 (``U`` = u_mean[group] + eps before clipping; ``X[:, t]`` is the state after step t), then ``.map(K)``. The
 clip is compare-and-select like the compiled kernels, so a NaN input propagates the same way (a NaN bound
 is applied to ``U`` before the call: CasADi would simplify a symbolic ``lo != lo`` away). CasADi
-always computes in float64; ``dtype="float32"`` only casts the results.
+always computes in float64; with ``dtype="float32"`` the rollout's inputs are rounded to float32 first (as
+the compiled float32 kernels see them) and the results cast, while a map keeps float64 inputs.
 """
 
 from __future__ import annotations

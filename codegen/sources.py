@@ -109,7 +109,19 @@ def generate_rollout_sources(
         raise ValueError("generate_rollout_sources: no dialect or dtype requested")
     spec = rollout_spec(sig, sources, meta)
     spec["function_sha256"] = function_fingerprint(step_fn)
+    spec["generator_sha256"] = generator_fingerprint()
     return RolloutSources(spec, sources)
+
+
+#: the modules whose code writes the kernel text (`generator_fingerprint`)
+GENERATOR_MODULES = ("emit.py", "ops.py", "kernels.py", "sources.py")
+
+
+def generator_fingerprint() -> str:
+    """SHA-256 of the code generator's own source files (`GENERATOR_MODULES`): sources written by another
+    generator, e.g. before a change to an op's template, are stale even for the same model function."""
+    here = Path(__file__).parent
+    return source_hash("".join((here / name).read_text() for name in GENERATOR_MODULES))
 
 
 def function_fingerprint(fn: Any) -> str:
@@ -120,9 +132,12 @@ def function_fingerprint(fn: Any) -> str:
 
 
 def is_stale(sources: RolloutSources, step_fn: Any) -> bool:
-    """Whether ``sources`` were generated from another function than ``step_fn`` (or record none)."""
+    """Whether ``sources`` were generated from another function than ``step_fn``, or by another code
+    generator than this one (or record neither)."""
     from codegen.emit import as_sx_function
 
+    if sources.spec.get("generator_sha256") != generator_fingerprint():
+        return True
     return sources.spec.get("function_sha256") != function_fingerprint(as_sx_function(step_fn))
 
 

@@ -3,9 +3,11 @@
 The `c` and `cuda` kernels come from the sources that `mmppi codegen` writes into
 `mmppi/generated/<model>/` (so no CasADi is needed at run time, e.g. on a GPU machine); if they are missing
 they are generated on the fly from `model.build_step`. Where CasADi is installed, the committed sources are
-checked against the symbolic model (`codegen.sources.is_stale`, about 0.6 s once per process): after a change
-to `model/` without `mmppi codegen`, they are generated on the fly too, with a warning, so a run never uses
-the kernels of an older model. The `casadi` backend is CasADi's own evaluation.
+checked against the symbolic model and the code generator (`codegen.sources.is_stale`, about 0.6 s once per
+process): after a change to `model/` or `codegen/` without `mmppi codegen`, they are generated on the fly
+too, with a warning, so a run never uses the kernels of an older model. Without CasADi only the recorded
+layout (states, inputs, parameter blocks) is checked: another one is an error. The `casadi` backend is
+CasADi's own evaluation.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ def model_name(n_obstacles: int, n_path_segments: int, smooth: bool = False) -> 
 
 
 def model_meta(n_obstacles: int, n_path_segments: int) -> dict[str, Any]:
-    """What the generated spec records about the model (checked when loading)."""
+    """What the generated spec records about the model (checked when loading: another layout is stale,
+    or an error where CasADi is missing to regenerate)."""
     from model.layout import ParamLayout
     from model.vehicle import Input, State
 
@@ -60,18 +63,24 @@ def committed_sources(n_obstacles: int = 2, n_path_segments: int = 4) -> Any:
     if not directory.is_dir():
         return generate_sources(n_obstacles, n_path_segments)
     sources = codegen.read_rollout_sources(directory)
+    recorded, current = sources.spec.get("meta"), model_meta(n_obstacles, n_path_segments)
     try:
         import casadi  # noqa: F401
     except ImportError:  # a machine that runs the committed kernels only (e.g. a GPU box)
+        if recorded != current:  # another model's states, inputs or parameter blocks: nothing to fall back on
+            raise ValueError(f"the kernels in {directory} were generated for another model layout "
+                             f"({recorded}) than this code's ({current}); run `mmppi codegen` where CasADi "
+                             "is installed") from None
         return sources
     from codegen.sources import is_stale
     from model import build_step
 
-    if not is_stale(sources, build_step(n_obstacles=n_obstacles, n_path_segments=n_path_segments).fn):
+    if recorded == current and not is_stale(sources, build_step(n_obstacles=n_obstacles,
+                                                                 n_path_segments=n_path_segments).fn):
         return sources
-    warnings.warn(f"the kernels in {directory} are stale (model/ changed since `mmppi codegen`): using "
-                  "kernels generated now from model.build_step; run `mmppi codegen` to update the committed "
-                  "ones",
+    warnings.warn(f"the kernels in {directory} are stale (model/ or the code generator changed since `mmppi "
+                  "codegen`): using kernels generated now from model.build_step; run `mmppi codegen` to "
+                  "update the committed ones",
                   stacklevel=2)
     return generate_sources(n_obstacles, n_path_segments)
 

@@ -105,11 +105,19 @@ class _Sampler:
         return self.xp.empty((self.horizon, self.nu, samples), dtype=self.dtype)
 
     def _out(self, counts: list[int], out: Any | None) -> Any:
+        """The output array, checked: the kernels write a C-contiguous, writeable (T, nu, sum(counts))
+        array of the sampler's dtype (a strided view would get scrambled numbers, a reversed one writes past
+        its end); counts are integers >= 0."""
+        if any(isinstance(n, bool) or int(n) != n or n < 0 for n in counts):
+            raise ValueError(f"counts = {list(counts)}: must be integers >= 0")
         total = int(sum(counts))
         out = self.empty(total) if out is None else out
         if out.shape != (self.horizon, self.nu, total) or str(out.dtype) != self.dtype:
             raise ValueError(f"out must be {self.dtype} of shape {(self.horizon, self.nu, total)}, "
                              f"got {out.dtype} {out.shape}")
+        if not out.flags.c_contiguous or not getattr(out.flags, "writeable", True):
+            raise ValueError("out must be a C-contiguous, writeable array (a view or a read-only array would "
+                             "be filled wrongly)")
         return out
 
     def sample(self, counts: list[int], out: Any | None = None) -> Any:

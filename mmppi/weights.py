@@ -52,9 +52,14 @@ def block_stats(costs: Any, lam: float) -> tuple[Any, float, float, float] | Non
     finite = xp.isfinite(costs)
     if not bool(finite.any()):
         return None
-    safe = xp.where(finite, costs, xp.inf)
+    # in float64 whatever the costs' dtype: a float32 array would turn a tiny lambda into 0 (NEP 50)
+    safe = xp.where(finite, costs, xp.inf).astype(xp.float64)
     rho = float(safe.min())
-    w = xp.exp(-(safe - rho) / lam)  # exp(-inf) = 0 for the non-finite samples
+    z = safe - rho
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        # the best sample weighs 1 at any lambda (0 / lambda -> 0, also for a tiny or infinite one); a
+        # non-finite sample 0 (also at lambda = inf, where inf / inf would be NaN)
+        w = xp.where(finite, xp.where(z > 0, xp.exp(-z / lam), 1.0), 0.0)
     eta = float(w.sum())
     w = w / eta
     return w, rho, math.log(eta), effective_sample_size(w)
@@ -128,7 +133,9 @@ def _xp(a: Any) -> Any:
 
 class CpuModeWeights:
     """All blocks' weights, rho, log eta, ESS and weighted means in one C call (`mmppi/kernels/weights.c`);
-    same definitions and results as `block_stats` and `GpuModeWeights`."""
+    same definitions as `block_stats` and `GpuModeWeights`, accumulated in double. The GPU kernels
+    (weights.cu, step.cu) accumulate in float whatever the dtype: with float64 costs they agree to about
+    1e-3 relative, and a finite cost above FLT_MAX counts as infinite there."""
 
     def __init__(self, dtype: str = "float32") -> None:
         import ctypes

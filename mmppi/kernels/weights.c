@@ -22,7 +22,10 @@ void mode_weights(const REAL *restrict cost, const int *restrict start, int m_bl
         double eta = 0.0;
         #pragma omp simd reduction(+:eta)
         for (int j = s; j < e; ++j) {
-            double wj = (isfinite(cost[j]) && isfinite(rho)) ? exp(-((double)cost[j] - rho) * inv_lambda) : 0.0;
+            const double z = (double)cost[j] - rho;
+            /* z > 0 test: the best sample weighs 1 even when inv_lambda is inf (0 * inf would be NaN), as in
+             * weights.cu */
+            double wj = (isfinite(cost[j]) && isfinite(rho)) ? (z > 0.0 ? exp(-z * inv_lambda) : 1.0) : 0.0;
             w[j] = (REAL)wj;
             eta += wj;
         }
