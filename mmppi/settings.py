@@ -172,7 +172,7 @@ class MPPISettings(ControllerSettings):
     sampler: str = "sobol"  # MultiModalMPPI; the MPPI baseline always samples pseudo-randomly
     seed: int = 0
     plot_rollouts: int = 16  # sampled rollouts per mode kept in the Plan for figures
-    # OpenMP threads of the c rollout (0: all cores); sampling and weights use OpenMP's default (OMP_NUM_THREADS)
+    # OpenMP threads of the c rollout (0: all cores); sampling and weights: OpenMP's default (OMP_NUM_THREADS)
     threads: int = 0
     cuda_fast_math: bool = False  # cuda backend: NVRTC fast math (3x faster rollouts, ~6e-5 cost error)
     # cuda backend: each step is one upload, one replay of a captured CUDA graph of the whole step and one
