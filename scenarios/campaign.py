@@ -21,6 +21,7 @@ unconverged iterate (`mmppi.nlp`), and the solve time [ms] (mean of the means, w
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -86,20 +87,21 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
         table_path.unlink()
     t0 = time.perf_counter()
     cells = spec.cells()
-    count, n_runs = [0], len(cells)
+    cells_dir = out_dir / "sweep"
+    reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in cells})
+    count, n_runs = [0], len(cells) - reused  # the counter and the ETA count the runs to run
 
     def record(row: dict[str, Any]) -> None:
         count[0] += 1
         _record(row["summary"], out_dir, count[0], n_runs, t0)
 
-    cells_dir = out_dir / "sweep"
-    reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in cells})
-    log.info(f"campaign: {n_runs} runs, {reused} already done in {cells_dir} (same code and settings: "
-             f"reused), {n_runs - reused} to run")
+    log.info(f"campaign: {len(cells)} runs, {reused} already done in {cells_dir} (same code and settings: "
+             f"reused), {n_runs} to run")
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
     done = done_cells(cells_dir)
     rows = [done[c["cell_id"]]["summary"] for c in cells]
-    table = aggregate_table(rows) + "\n" + timing_table(rows)
+    _only_this_campaigns_summaries(out_dir, rows)
+    table = aggregate_table(rows) + "\n" + timing_table(rows) + failure_notes(rows) + provenance(spec, rows)
     write_text_atomic(table_path, table)
     print("\n" + table)
     log.info(f"wrote {table_path} (and a summary.json per run under {out_dir})")
@@ -111,8 +113,60 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
     return rows
 
 
+def _run_dir(out_dir: Path, s: dict[str, Any]) -> Path:
+    return out_dir / s["scenario"] / s["controller"] / f"seed{s['seed']}"
+
+
+def _only_this_campaigns_summaries(out_dir: Path, rows: list[dict[str, Any]]) -> None:
+    """Every run of this campaign has its `summary.json` (the reused ones too), and no other run has one:
+    a folder reused with other seeds, settings or code shows only what its table counts."""
+    ours = set()
+    for s in rows:
+        run_dir = _run_dir(out_dir, s)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(run_dir / "summary.json", s)
+        ours.add(run_dir)
+    scenarios = {s["scenario"] for s in rows}
+    for path in out_dir.glob("*/*/seed*/summary.json"):
+        if path.parent not in ours:
+            path.unlink()
+            with contextlib.suppress(OSError):  # the seed folder, if nothing else is in it
+                path.parent.rmdir()
+    for figure in out_dir.glob("*/campaign.png"):
+        if figure.parent.name not in scenarios:
+            figure.unlink()
+
+
+def failure_notes(rows: list[dict[str, Any]]) -> str:
+    """Lines naming the runs that the simulation, not the controller, ended (a plant failure) and the
+    invalid ones: both count as failures in the table above, which has no column for them."""
+    lines = []
+    for what, hit in (("ended in a plant failure", lambda r: r.get("end") == "plant_failure"),
+                      ("are invalid", lambda r: r.get("valid") is False)):
+        bad = [f"{r['scenario']} {controller_label(r)} seed {r['seed']}" for r in rows if hit(r)]
+        if bad:
+            lines.append(f"\n**{len(bad)} run(s) {what}** and count as failures above: {', '.join(bad)}.\n")
+    return "".join(lines)
+
+
+def provenance(spec: Any, rows: list[dict[str, Any]]) -> str:
+    """The line that says what produced the tables: runs, code version, backend, K, plant, actuation,
+    latency, settings, faults, vehicle."""
+    from scenarios.sweep import _commit  # the version the cells were keyed by
+
+    faults = spec.faults.active if spec.faults is not None else {}
+    parts = [f"{len(rows)} run(s)", f"code {_commit()}", f"backend {spec.backend}", f"K = {spec.samples}",
+             f"plant {spec.plant}", f"actuation {spec.actuation}" + (", latency" if spec.latency else ""),
+             f"settings {dict(spec.overrides) or 'defaults'}"]
+    if faults:
+        parts.append(f"faults {faults}")
+    if spec.task is not None:
+        parts.append("vehicle file")
+    return "\nProduced by: " + "; ".join(parts) + ".\n"
+
+
 def _record(s: dict[str, Any], out_dir: Path, k: int, n: int, t0: float) -> dict[str, Any]:
-    run_dir = out_dir / s["scenario"] / s["controller"] / f"seed{s['seed']}"
+    run_dir = _run_dir(out_dir, s)
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / "summary.json", s)
     elapsed = time.perf_counter() - t0

@@ -230,17 +230,65 @@ MMPPI_ONLY_SETTINGS = frozenset({"mode_split", "combination", "guard_tolerance",
                                  "combine_temperature", "evasive_lateral_share", "sampler"})
 
 
-def unread_settings(controller: str, overrides: dict[str, object]) -> list[str]:
-    """Notes on --setting / [mppi] values that `controller` does not read."""
-    if controller in ("mppi", "mppi-zero"):
-        idle = sorted(set(overrides) & MMPPI_ONLY_SETTINGS)
-        why = f"MMPPI: the {controller} baseline has no modes"
-    elif controller == "nlp":
-        idle = sorted(set(overrides) - SHARED_SETTINGS)
+def with_shared_settings(nlp, overrides: dict[str, object]):
+    """The NLP's settings (None: its defaults) with the shared `ControllerSettings` fields of `overrides`
+    (--setting, [mppi]) applied, as they are to the sampling controllers (--setting wins); None stays None
+    when there is nothing to apply."""
+    shared = {k: v for k, v in overrides.items() if k in SHARED_SETTINGS}
+    if not shared:
+        return nlp
+    from mmppi.nlp import NLPSettings
+
+    try:
+        return (nlp or NLPSettings()).replace(**shared)
+    except ValueError as err:
+        raise ValueError(f"--setting: {err}") from None
+
+
+def _check_runs(scenarios, controllers, overrides: dict[str, object], nlp, backend: str,
+                samples: int) -> None:
+    """The checks `run` and `compare` make, for every scenario of a campaign or sweep, before anything is
+    written: the road fits the path slots, the control period is a whole number of plant steps; notes on
+    settings no controller reads."""
+    from scenarios import catalog
+    from scenarios.closed_loop import plant_steps_per_period
+    from scenarios.user_files import mppi_settings
+
+    sampling = [c for c in controllers if c != "nlp"]
+    mppi = mppi_settings(overrides, backend, samples, 0) if sampling else None
+    for settings in (mppi, nlp if "nlp" in controllers else None):
+        if settings is not None:
+            plant_steps_per_period(settings.dt_s)
+    for name in scenarios:
+        _check_path_slots(catalog.load(name), controllers, mppi, nlp)
+    for note in unread_settings(controllers, overrides):
+        log.warning(f"note: {note}")
+
+
+def unread_settings(controllers, overrides: dict[str, object]) -> list[str]:
+    """Notes on --setting / [mppi] values that none of `controllers` (a name or several) reads."""
+    names = [controllers] if isinstance(controllers, str) else list(controllers)
+    idle = set(overrides)
+    for name in names:
+        idle &= _idle_settings(name, overrides)
+    if not idle or not names:
+        return []
+    if set(names) <= {"mppi", "mppi-zero"}:
+        why = f"MMPPI: the {' and '.join(names)} baseline{'s have' if len(names) > 1 else ' has'} no modes"
+    elif names == ["nlp"]:
         why = "the sampling controllers, not the NLP MPC (its own settings: --nlp-settings)"
     else:
-        idle = []
-    return [f"{', '.join(idle)} only change(s) {why}"] if idle else []
+        why = f"controllers other than {', '.join(names)}"
+    return [f"{', '.join(sorted(idle))} only change(s) {why}"]
+
+
+def _idle_settings(controller: str, overrides: dict[str, object]) -> set[str]:
+    """The keys of `overrides` that `controller` does not read."""
+    if controller in ("mppi", "mppi-zero"):
+        return set(overrides) & MMPPI_ONLY_SETTINGS
+    if controller == "nlp":
+        return set(overrides) - SHARED_SETTINGS
+    return set()
 
 
 def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tuple:
@@ -257,13 +305,7 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
             mppi_settings({}, args.backend, args.samples, args.seed)
         except ValueError as err:
             raise ValueError(f"--samples {args.samples}: {err}") from None
-    nlp = _nlp_for(args, user)
-    shared = {k: v for k, v in overrides.items() if k in SHARED_SETTINGS}
-    if shared:  # the settings every controller has apply to the NLP MPC too (--setting wins, as for MPPI)
-        try:
-            nlp = nlp.replace(**shared)
-        except ValueError as err:
-            raise ValueError(f"--setting: {err}") from None
+    nlp = with_shared_settings(_nlp_for(args, user), overrides)
     for settings in (mppi, nlp):  # a period the plant cannot run, before anything is written
         if settings is not None:
             plant_steps_per_period(settings.dt_s)
@@ -365,11 +407,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     user = _user_files(args)
     overrides = _mppi_overrides(args, user)
-    nlp = _nlp_for(args, user)
+    nlp = with_shared_settings(_nlp_for(args, user), overrides)
     controllers, faults = tuple(_controllers(args.controllers)), _faults(args.fault)
     task = user.task if user.vehicle_path else None
     campaign_spec(scenarios, controllers, args.seeds, args.backend, args.samples, args.first_seed, overrides,
                   faults, args.actuation, nlp, args.latency, task)  # every value before the output folder
+    _check_runs(scenarios, controllers, overrides, nlp, args.backend, args.samples)
     out = _output_dir(args.out)
     user.copy_into(out)
     run_campaign(out, scenarios, controllers, args.seeds, args.backend, args.samples, args.jobs,
@@ -381,15 +424,17 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.sweep import SweepSpec, parse_values, run_sweep
 
     user = _user_files(args)
+    overrides = _mppi_overrides(args, user)
     spec = SweepSpec(scenarios=tuple(args.scenario or ()), ttc_s=parse_values(args.ttc, "ttc"),
                      mu=parse_values(args.mu, "mu"), speed_mps=parse_values(args.speed, "speed"),
                      seeds=args.seeds, first_seed=args.first_seed,
                      controllers=tuple(_controllers(args.controllers)), backend=args.backend,
                      plant=args.plant, samples=args.samples, actuation=args.actuation,
-                     overrides=tuple(sorted(_mppi_overrides(args, user).items())),
-                     nlp_settings=user.settings.nlp,
+                     overrides=tuple(sorted(overrides.items())),
+                     nlp_settings=with_shared_settings(user.settings.nlp, overrides),
                      task=user.task if user.vehicle_path else None)
     spec.check()  # every name and value before the output directory or a cluster is touched
+    _check_runs(spec.scenarios, spec.controllers, overrides, spec.nlp_settings, spec.backend, spec.samples)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
     try:

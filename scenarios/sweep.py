@@ -22,6 +22,7 @@ Output directory:
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -300,10 +301,30 @@ def code_version() -> str | None:
     differ, and editing RESULTS.md during a sweep does not invalidate its cells). Untracked files are not
     seen."""
     commit = git_commit()
+    if commit is None:  # a pip install or a tarball: the code itself decides
+        return f"nogit-{source_digest()}"
     diff = _git("diff", "HEAD", "--", ".", ":(exclude)*.md", ":(exclude)docs")
-    if commit is None or not diff:
+    if not diff:
         return commit
     return f"{commit}+dirty-{hashlib.sha256(diff.encode()).hexdigest()[:8]}"
+
+
+#: the packages whose code decides a run's result (`source_digest`)
+CODE_PACKAGES = ("model", "codegen", "mmppi", "scenarios")
+CODE_SUFFIXES = (".py", ".c", ".cu", ".json", ".toml", ".xml")
+
+
+def source_digest() -> str:
+    """A hash of every code and data file of the packages (`CODE_PACKAGES`: .py, .c, .cu, .json, .toml,
+    .xml), the code version where there is no git: a cell is then reused only by the same code."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for package in CODE_PACKAGES:
+        for path in sorted((root / package).rglob("*")):
+            if path.suffix in CODE_SUFFIXES and "__pycache__" not in path.parts:
+                h.update(str(path.relative_to(root)).encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()[:12]
 
 
 def _git(*args: str) -> str:
@@ -362,7 +383,32 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
     """
     spec.check()
     out_dir.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out_dir):
+        return _run_sweep_locked(spec, out_dir, scheduler, workers, progress, on_result)
+
+
+@contextlib.contextmanager
+def folder_lock(out_dir: Path) -> Any:
+    """Hold `out_dir/.lock` (an advisory lock the system drops when the process ends): a second sweep or
+    campaign into the same folder is an error, not a mix of two tables."""
+    import fcntl
+
+    handle = open(out_dir / ".lock", "w")  # noqa: SIM115 - held for the whole sweep
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(f"{out_dir}: another sweep or campaign is writing to this folder") from None
+        yield
+    finally:
+        handle.close()
+
+
+def _run_sweep_locked(spec: SweepSpec, out_dir: Path, scheduler: str | None, workers: int | None,
+                      progress: bool, on_result: Any) -> Path:
     (out_dir / "cells").mkdir(exist_ok=True)
+    for stale in ("runs.csv", "runs.parquet"):  # an interrupted sweep must not leave the last one's table
+        (out_dir / stale).unlink(missing_ok=True)
     write_json_atomic(out_dir / "sweep.json", asdict(spec))
     done = done_cells(out_dir)
     cells = spec.cells()

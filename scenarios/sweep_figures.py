@@ -103,7 +103,16 @@ def plot_sweep(directory: Path, x: str | None = None, y: str | None = None, a: s
     df = load_table(directory)
     if df.empty:
         raise ValueError(f"{directory}: the table has no runs")
+    if "scenario" in df and df["scenario"].nunique() > 1:  # a map cell would pool the scenarios' runs
+        raise ValueError(f"{directory}: the sweep holds {df['scenario'].nunique()} scenarios "
+                         f"({', '.join(sorted(map(str, df['scenario'].unique())))}); a map cell would pool "
+                         "their runs (and count one run twice where overrides make them equal): sweep one "
+                         "scenario per folder")
     x, y = choose_axes(df, x, y)
+    off_axis = int(df[[x, y]].isna().any(axis=1).sum())
+    if off_axis:
+        log.warning(f"plot-sweep: {off_axis} run(s) have no {x} or {y} value (e.g. a scenario not revealed "
+                    "by TTC) and are not in the maps")
     controllers = sorted(dict.fromkeys(df["controller"]), key=lambda c: (c != a, c != b, c))
     written = []
     fig, axes = plt.subplots(1, len(controllers), figsize=(5.2 * len(controllers), 4.4), squeeze=False)

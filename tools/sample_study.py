@@ -146,6 +146,10 @@ def main() -> int:
         variants = [parse_variant(v) for v in args.variant]
     except ValueError as err:
         ap.error(str(err))
+    labels = [label for label, _, _ in variants]
+    clash = sorted({x for x in labels if labels.count(x) > 1 or x in controllers})
+    if clash:  # the rows would be pooled with the controller's (or the other variant's) under one name
+        ap.error(f"--variant label(s) {', '.join(clash)}: already a controller or another variant's label")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     t0 = time.perf_counter()
     rows = {}

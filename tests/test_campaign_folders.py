@@ -1,0 +1,78 @@
+"""A campaign folder shows only what its table counts: reused folders, interrupted and concurrent runs,
+code without git, settings shared with the NLP MPC, and the notes on runs the simulation ended."""
+
+import json
+
+import pandas as pd
+import pytest
+
+from scenarios import sweep
+from scenarios.campaign import failure_notes, run_campaign
+
+SMALL = dict(scenarios=("dlc-ttc2.0",), controllers=("mppi",))
+
+
+def _summary(folder, seed):
+    return json.loads((folder / "dlc-ttc2.0" / "mppi" / f"seed{seed}" / "summary.json").read_text())
+
+
+@pytest.mark.slow
+def test_a_reused_folder_holds_only_this_campaigns_summaries(tmp_path):
+    out = tmp_path / "c"
+    run_campaign(out, seeds=2, samples=32, **SMALL)
+    run_campaign(out, seeds=1, samples=48, **SMALL)
+    assert _summary(out, 0)["samples"] == 48  # was the other campaign's K = 32 run next to a K = 48 table
+    assert not (out / "dlc-ttc2.0" / "mppi" / "seed1").exists()
+    assert "Produced by: 1 run(s); code " in (out / "results.md").read_text()
+    run_campaign(out, seeds=2, samples=32, **SMALL)  # both reused from the cells: their summaries return
+    assert [_summary(out, s)["samples"] for s in (0, 1)] == [32, 32]
+
+
+def test_a_second_writer_is_refused_and_an_interrupted_sweep_leaves_no_old_table(tmp_path, monkeypatch):
+    spec = sweep.SweepSpec(("dlc-ttc2.0",), seeds=1, controllers=("mppi",), samples=32)
+    (tmp_path / "runs.csv").write_text("an older sweep's table\n")
+    with sweep.folder_lock(tmp_path), pytest.raises(ValueError, match="another sweep or campaign"):
+        sweep.run_sweep(spec, tmp_path, workers=0)
+
+    def interrupted(cell, spec):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "run_cell", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(spec, tmp_path, workers=0)
+    assert not (tmp_path / "runs.csv").exists()  # compare_runs would have read the old one as this one
+
+
+def test_without_git_the_code_itself_is_the_version(monkeypatch):
+    monkeypatch.setattr(sweep, "git_commit", lambda: None)
+    version = sweep.code_version()
+    assert version.startswith("nogit-") and version == f"nogit-{sweep.source_digest()}"
+
+
+def test_settings_every_controller_has_reach_the_nlp_in_campaigns_too():
+    from scenarios.cli import with_shared_settings
+
+    assert with_shared_settings(None, {"temperature": 30}) is None
+    nlp = with_shared_settings(None, {"horizon": 30, "dt_s": 0.1, "temperature": 30})
+    assert (nlp.horizon, nlp.dt_s) == (30, 0.1)
+
+
+def test_runs_the_simulation_ended_are_named_under_the_table():
+    rows = [{"scenario": "dlc-ttc2.0", "controller": "mmppi", "seed": 3, "end": "plant_failure", "valid": True},
+            {"scenario": "occlusion", "controller": "mppi", "seed": 1, "end": "goal", "valid": False},
+            {"scenario": "occlusion", "controller": "mppi", "seed": 2, "end": "goal", "valid": True}]
+    notes = failure_notes(rows)
+    assert "1 run(s) ended in a plant failure** and count as failures above: dlc-ttc2.0 mmppi seed 3" in notes
+    assert "1 run(s) are invalid** and count as failures above: occlusion mppi seed 1" in notes
+    assert failure_notes(rows[2:]) == ""
+
+
+def test_plot_sweep_refuses_to_pool_scenarios(tmp_path):
+    from scenarios.sweep_figures import plot_sweep
+
+    rows = [{"scenario": s, "controller": "mppi", "ttc_used_s": 1.8, "mu_used": m, "speed_used_mps": 27.8,
+             "seed": 0, "success": True, "min_clearance_m": 1.0} for s in ("dlc-ttc2.0", "dlc-ttc1.7")
+            for m in (0.5, 1.0)]
+    pd.DataFrame(rows).to_csv(tmp_path / "runs.csv", index=False)
+    with pytest.raises(ValueError, match="2 scenarios"):
+        plot_sweep(tmp_path)
