@@ -58,7 +58,8 @@ def test_settings_every_controller_has_reach_the_nlp_in_campaigns_too():
 
 
 def test_runs_the_simulation_ended_are_named_under_the_table():
-    rows = [{"scenario": "dlc-ttc2.0", "controller": "mmppi", "seed": 3, "end": "plant_failure", "valid": True},
+    rows = [{"scenario": "dlc-ttc2.0", "controller": "mmppi", "seed": 3, "end": "plant_failure",
+             "valid": True},
             {"scenario": "occlusion", "controller": "mppi", "seed": 1, "end": "goal", "valid": False},
             {"scenario": "occlusion", "controller": "mppi", "seed": 2, "end": "goal", "valid": True}]
     notes = failure_notes(rows)
