@@ -77,11 +77,17 @@ def run_campaign(out_dir: Path, scenarios: tuple[str, ...] = DEMO_SCENARIOS,
                  latency: bool = False, task: Any = None) -> list[dict[str, Any]]:
     """Run the campaign (module docstring): a sweep over seeds only (`scenarios.sweep`), `jobs` Dask
     workers (1: in this process); `overrides` are `MPPISettings` fields for the sampling controllers."""
-    from scenarios.sweep import done_cells, run_sweep
+    from scenarios.sweep import folder_lock
 
     spec = campaign_spec(scenarios, controllers, seeds, backend, samples, first_seed, overrides, faults,
                          actuation, nlp_settings, latency, task)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out_dir):  # before anything in the folder changes
+        return _run_campaign_locked(spec, out_dir, jobs)
+
+
+def _run_campaign_locked(spec: Any, out_dir: Path, jobs: int) -> list[dict[str, Any]]:
+    from scenarios.sweep import done_cells, run_sweep
+
     table_path = out_dir / "results.md"
     if table_path.exists():
         table_path.unlink()

@@ -138,7 +138,7 @@ def plot_scenario_runs(runs: list[dict[str, Any]], scenario: Any, path: Path) ->
     ax_path.title.set_fontsize(10)
     ax_path.legend(fontsize=8, loc="upper left")
     for ob in scenario.obstacles:
-        ax_speed.axvline(float(ob.centre(0.0)[0]), color="0.4", ls=":", lw=1.0)
+        ax_speed.axvline(float(ob.centre(ob.appears_s)[0]), color="0.4", ls=":", lw=1.0)
     ax_speed.set(xlabel="X [m]  (dotted: the obstacles' initial X)", ylabel="speed [km/h]",
                  xlim=ax_path.get_xlim())
     ax_speed.legend(fontsize=8, loc="lower left")
@@ -165,7 +165,7 @@ def _drawn_length_m(runs: list[dict[str, Any]], scenario: Any) -> float:
                     for r in runs)
     s_m = scenario.goal_s_m if np.isfinite(scenario.goal_s_m) else travelled
     for ob in scenario.obstacles:
-        x, y = ob.centre(0.0)
+        x, y = ob.centre(ob.appears_s)
         s_m = max(s_m, path.nearest_s(float(x), float(y), 0.0, max(s_m, travelled) + 200.0))
     return float(s_m) + 20.0
 
@@ -206,12 +206,16 @@ def failure_point(run: dict[str, Any]) -> tuple[float, float]:
 
 def draw_obstacle_motion(ax: Any, scenario: Any, t_end_s: float) -> None:
     """Each obstacle where it starts; one that moves also once a second until `t_end_s`, fading in, with
-    its centre's track dotted (the runs pass it at different times, so no single instant fits them all)."""
-    times = np.linspace(0.0, t_end_s, 200)
+    its centre's track dotted (the runs pass it at different times, so no single instant fits them all);
+    a recorded road user only while it is in the scene."""
     for ob in scenario.obstacles:
+        times = [t for t in np.linspace(0.0, t_end_s, 200) if ob.present(float(t))]
+        if not times:
+            continue
         centres = np.array([ob.centre(float(t)) for t in times])
         moves = float(np.ptp(centres, axis=0).max()) > 0.1
-        shown = np.arange(0.0, t_end_s + 1e-9, 1.0) if moves else np.array([0.0])
+        shown = ([t for t in np.arange(0.0, t_end_s + 1e-9, 1.0) if ob.present(float(t))] or [times[0]]) \
+            if moves else [times[0]]
         for k, t in enumerate(shown):
             poly = ob.polygon(float(t))
             alpha = 0.9 if not moves else 0.15 + 0.6 * k / max(1, len(shown) - 1)

@@ -230,10 +230,16 @@ MMPPI_ONLY_SETTINGS = frozenset({"mode_split", "combination", "guard_tolerance",
                                  "combine_temperature", "evasive_lateral_share", "sampler"})
 
 
+def _command_line_settings(args: argparse.Namespace) -> dict[str, object]:
+    """--setting KEY=VALUE alone (not a settings file's [mppi] table, which is for the sampling
+    controllers: the file's [nlp] table says what the NLP uses)."""
+    return _settings_overrides(getattr(args, "setting", None))
+
+
 def with_shared_settings(nlp, overrides: dict[str, object]):
     """The NLP's settings (None: its defaults) with the shared `ControllerSettings` fields of `overrides`
-    (--setting, [mppi]) applied, as they are to the sampling controllers (--setting wins); None stays None
-    when there is nothing to apply."""
+    (--setting) applied, as they are to the sampling controllers; None stays None when there is nothing to
+    apply."""
     shared = {k: v for k, v in overrides.items() if k in SHARED_SETTINGS}
     if not shared:
         return nlp
@@ -305,7 +311,7 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
             mppi_settings({}, args.backend, args.samples, args.seed)
         except ValueError as err:
             raise ValueError(f"--samples {args.samples}: {err}") from None
-    nlp = with_shared_settings(_nlp_for(args, user), overrides)
+    nlp = with_shared_settings(_nlp_for(args, user), _command_line_settings(args))
     for settings in (mppi, nlp):  # a period the plant cannot run, before anything is written
         if settings is not None:
             plant_steps_per_period(settings.dt_s)
@@ -407,16 +413,19 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     user = _user_files(args)
     overrides = _mppi_overrides(args, user)
-    nlp = with_shared_settings(_nlp_for(args, user), overrides)
+    nlp = with_shared_settings(_nlp_for(args, user), _command_line_settings(args))
     controllers, faults = tuple(_controllers(args.controllers)), _faults(args.fault)
     task = user.task if user.vehicle_path else None
     campaign_spec(scenarios, controllers, args.seeds, args.backend, args.samples, args.first_seed, overrides,
                   faults, args.actuation, nlp, args.latency, task)  # every value before the output folder
     _check_runs(scenarios, controllers, overrides, nlp, args.backend, args.samples)
+    from scenarios.sweep import folder_lock
+
     out = _output_dir(args.out)
-    user.copy_into(out)
-    run_campaign(out, scenarios, controllers, args.seeds, args.backend, args.samples, args.jobs,
-                 args.first_seed, overrides, faults, args.actuation, nlp, args.latency, task=task)
+    with folder_lock(out):  # a second campaign here is refused before it copies its settings over ours
+        user.copy_into(out)
+        run_campaign(out, scenarios, controllers, args.seeds, args.backend, args.samples, args.jobs,
+                     args.first_seed, overrides, faults, args.actuation, nlp, args.latency, task=task)
     return 0
 
 
@@ -431,16 +440,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                      controllers=tuple(_controllers(args.controllers)), backend=args.backend,
                      plant=args.plant, samples=args.samples, actuation=args.actuation,
                      overrides=tuple(sorted(overrides.items())),
-                     nlp_settings=with_shared_settings(user.settings.nlp, overrides),
+                     nlp_settings=with_shared_settings(user.settings.nlp, _command_line_settings(args)),
                      task=user.task if user.vehicle_path else None)
     spec.check()  # every name and value before the output directory or a cluster is touched
     _check_runs(spec.scenarios, spec.controllers, overrides, spec.nlp_settings, spec.backend, spec.samples)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
+    from scenarios.sweep import folder_lock
+
     try:
         out = _output_dir(args.out)
-        user.copy_into(out)
-        run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers)
+        with folder_lock(out):  # a second sweep here is refused before it copies its settings over ours
+            user.copy_into(out)
+            run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers)
     except KeyboardInterrupt:
         return 130
     return 0

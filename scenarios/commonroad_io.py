@@ -440,17 +440,29 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
     )
     cr.add_objects(network)
     steps = int(round(scenario.duration_s / EXPORT_DT_S))
+    notes: list[str] = []
     for k, ob in enumerate(scenario.obstacles):
         shape = (
             Circle(ob.radius_m)
             if ob.length_m == ob.width_m == 2 * ob.radius_m
             else Rectangle(ob.length_m, ob.width_m)
         )
-        c0, v0 = ob.centre(0.0), ob.velocity(0.0)
+        # a recorded road user exists only over its track (`track_lifetime`): written from the first to the
+        # last time step inside it, as CommonRoad has it (a car that enters or leaves)
+        first, last = 0, steps
+        if ob.track_lifetime:
+            first = max(math.ceil(ob.track[0][0] / EXPORT_DT_S - 1e-9), 0)
+            last = min(math.floor(ob.track[-1][0] / EXPORT_DT_S + 1e-9), steps)
+            if last - first < 1:
+                notes.append(f"obstacle {ob.name} dropped: it is in the scene for less than one "
+                             f"{EXPORT_DT_S} s step of the run")
+                continue
+        t0 = first * EXPORT_DT_S
+        c0, v0 = ob.centre(t0), ob.velocity(t0)
         init = InitialState(
-            time_step=0,
+            time_step=first,
             position=c0,
-            orientation=ob.heading(0.0),
+            orientation=ob.heading(t0),
             velocity=float(np.hypot(*v0)),
             acceleration=0.0,
             yaw_rate=0.0,
@@ -468,11 +480,12 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
                 orientation=ob.heading(i * EXPORT_DT_S),
                 velocity=float(np.hypot(*ob.velocity(i * EXPORT_DT_S))),
             )
-            for i in range(1, steps + 1)
+            for i in range(first + 1, last + 1)
         ]
         cr.add_objects(
             DynamicObstacle(
-                oid, ObstacleType.CAR, shape, init, TrajectoryPrediction(Trajectory(1, states), shape)
+                oid, ObstacleType.CAR, shape, init,
+                TrajectoryPrediction(Trajectory(first + 1, states), shape),
             )
         )
     x0, y0, psi0 = path.point(0.0)
@@ -505,7 +518,7 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
     )
     with contextlib.redirect_stdout(io.StringIO()):  # the writer prints "Replace file ..."
         writer.write_to_file(str(out), OverwriteExistingFile.ALWAYS)
-    notes = [f"friction mu = {scenario.mu} (CommonRoad has none: pass --mu when running the file)"]
+    notes.insert(0, f"friction mu = {scenario.mu} (CommonRoad has none: pass --mu when running the file)")
     holding = next(i for i in range(lanes) if bounds[i] <= 0.0 <= bounds[i + 1])
     moved = 0.5 * (bounds[holding] + bounds[holding + 1])
     if abs(moved) > 1e-9:

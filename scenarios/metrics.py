@@ -150,14 +150,12 @@ def first_obstacle_s(path: ReferencePath, obstacles: tuple[Obstacle, ...] | list
                      ego_front_s_m: float) -> float:
     """Arc length [m] of the first obstacle centre (at t = 0) ahead of the ego's front bumper (at
     `ego_front_s_m`), each projected onto the whole path up to the goal; inf if none lies ahead. An
-    obstacle behind the ego, beyond the goal, or not yet in the scene (`Obstacle.present`) is no "first
-    obstacle"."""
+    obstacle behind the ego or beyond the goal is no "first obstacle"; one that enters the scene later
+    counts where it enters (`Obstacle.appears_s`)."""
     ahead = []
     s_last, x_last, y_last, _, k_last = (float(v) for v in path.segments[-1])
     for ob in obstacles:
-        if not ob.present(0.0):  # a recorded road user that enters the scene later
-            continue
-        cx, cy = (float(v) for v in ob.centre(0.0))
+        cx, cy = (float(v) for v in ob.centre(ob.appears_s))  # a road user that enters later: where it does
         # without a goal, search the last (endless) piece only as far as the obstacle can be: one turn of
         # its arc, or its distance along a line (an infinite bound would evaluate an arc at infinity)
         reach_m = 2.0 * math.pi / abs(k_last) if k_last else math.hypot(cx - x_last, cy - y_last) + 10.0

@@ -292,6 +292,11 @@ def _utc(t: float) -> str:
 
 
 def git_commit() -> str | None:
+    """The checkout's commit, None unless the code runs from its own git checkout (an install inside some
+    other repository, e.g. a venv in a project's folder, would report that repository's commit)."""
+    top = _git("rev-parse", "--show-toplevel").strip()
+    if not top or Path(top).resolve() != Path(__file__).resolve().parents[1]:
+        return None
     return _git("rev-parse", "--short", "HEAD").strip() or None
 
 
@@ -387,19 +392,36 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
         return _run_sweep_locked(spec, out_dir, scheduler, workers, progress, on_result)
 
 
+_HELD: dict[Path, int] = {}  # folders this process holds the lock of, and how often (re-entrant)
+
+
 @contextlib.contextmanager
 def folder_lock(out_dir: Path) -> Any:
     """Hold `out_dir/.lock` (an advisory lock the system drops when the process ends): a second sweep or
-    campaign into the same folder is an error, not a mix of two tables."""
+    campaign into the same folder is an error, not a mix of two tables. Re-entrant within a process (the
+    CLI takes it before it copies the settings in, the campaign and the sweep again)."""
     import fcntl
 
-    handle = open(out_dir / ".lock", "w")  # noqa: SIM115 - held for the whole sweep
+    key = Path(out_dir).resolve()
+    if key in _HELD:
+        _HELD[key] += 1
+        try:
+            yield
+        finally:
+            _HELD[key] -= 1
+        return
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    handle = open(key / ".lock", "w")  # noqa: SIM115 - held for the whole sweep
     try:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise ValueError(f"{out_dir}: another sweep or campaign is writing to this folder") from None
-        yield
+        _HELD[key] = 1
+        try:
+            yield
+        finally:
+            del _HELD[key]
     finally:
         handle.close()
 

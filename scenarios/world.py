@@ -85,6 +85,12 @@ class Obstacle:
         """Whether the obstacle is in the scene at time t (always, unless `track_lifetime`)."""
         return not self.track_lifetime or self.track[0][0] <= t_s <= self.track[-1][0]
 
+    @property
+    def appears_s(self) -> float:
+        """When the obstacle is first in the scene at t >= 0 [s]: 0, or its track's start with
+        `track_lifetime` (where "its initial position" is, for metrics and figures)."""
+        return max(self.track[0][0], 0.0) if self.track_lifetime else 0.0
+
     def centre(self, t_s: float) -> np.ndarray:
         if self.track:
             tr = np.asarray(self.track)
@@ -200,8 +206,8 @@ class Perception:
         for ob in here:
             if ob.name not in self.seen_at_s and self._revealed(ob, t_s, ego_xy, psi, speed):
                 self.seen_at_s[ob.name] = t_s
-                if self.together:
-                    for other in self.obstacles:
+                if self.together:  # those in the scene now; one that enters later has its own reveal
+                    for other in here:
                         self.seen_at_s.setdefault(other.name, t_s)
         for ob in here:
             if ob.name in self.seen_at_s:

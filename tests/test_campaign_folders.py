@@ -28,11 +28,9 @@ def test_a_reused_folder_holds_only_this_campaigns_summaries(tmp_path):
     assert [_summary(out, s)["samples"] for s in (0, 1)] == [32, 32]
 
 
-def test_a_second_writer_is_refused_and_an_interrupted_sweep_leaves_no_old_table(tmp_path, monkeypatch):
+def test_an_interrupted_sweep_leaves_no_old_table(tmp_path, monkeypatch):
     spec = sweep.SweepSpec(("dlc-ttc2.0",), seeds=1, controllers=("mppi",), samples=32)
     (tmp_path / "runs.csv").write_text("an older sweep's table\n")
-    with sweep.folder_lock(tmp_path), pytest.raises(ValueError, match="another sweep or campaign"):
-        sweep.run_sweep(spec, tmp_path, workers=0)
 
     def interrupted(cell, spec):
         raise KeyboardInterrupt
@@ -77,3 +75,58 @@ def test_plot_sweep_refuses_to_pool_scenarios(tmp_path):
     pd.DataFrame(rows).to_csv(tmp_path / "runs.csv", index=False)
     with pytest.raises(ValueError, match="2 scenarios"):
         plot_sweep(tmp_path)
+
+
+def test_a_campaign_into_a_folder_another_process_writes_is_refused_first(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from scenarios.cli import main
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "results.md").write_text("campaign A's table\n")
+    (out / "settings.toml").write_text("[mppi]\ntemperature = 20.0\n")
+    other = tmp_path / "b.toml"
+    other.write_text("[mppi]\ntemperature = 99.0\n")
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from pathlib import Path; "
+                               "from scenarios.sweep import folder_lock\n"
+                               f"with folder_lock(Path({str(out)!r})):\n print('held', flush=True); "
+                               "time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        t0 = time.time()
+        assert main(["campaign", "--out", str(out), "--seeds", "1", "--controllers", "mppi", "--scenarios",
+                     "dlc-ttc2.0", "--samples", "32", "--settings", str(other)]) == 2
+        assert time.time() - t0 < 30
+    finally:
+        holder.kill()
+    # nothing of A's changed: its settings copy (provenance) and its table
+    assert "20.0" in (out / "settings.toml").read_text()
+    assert (out / "results.md").read_text() == "campaign A's table\n"
+
+
+def test_code_installed_inside_another_repository_is_not_that_repositorys_commit(monkeypatch):
+    real = sweep._git
+
+    def other_repo(*args):
+        return "/somewhere/else\n" if args[:2] == ("rev-parse", "--show-toplevel") else real(*args)
+
+    monkeypatch.setattr(sweep, "_git", other_repo)
+    assert sweep.git_commit() is None and sweep.code_version().startswith("nogit-")
+
+
+def test_the_settings_files_mppi_table_does_not_set_the_nlps(tmp_path):
+    from scenarios import cli
+    from scenarios.user_files import UserFiles
+
+    f = tmp_path / "s.toml"
+    f.write_text("[mppi]\nhorizon = 30\n\n[nlp]\nhorizon = 20\n")
+    args = cli.build_parser().parse_args(["run", "dlc-ttc2.0", "--controller", "nlp", "--settings", str(f)])
+    mppi, nlp, _ = cli._settings_for(args, UserFiles.load(None, str(f)), sampling=False)
+    assert (mppi.horizon, nlp.horizon) == (30, 20)
+    args = cli.build_parser().parse_args(["run", "dlc-ttc2.0", "--controller", "nlp", "--settings", str(f),
+                                          "--setting", "horizon=25"])
+    mppi, nlp, _ = cli._settings_for(args, UserFiles.load(None, str(f)), sampling=False)
+    assert (mppi.horizon, nlp.horizon) == (25, 25)  # the command line sets both

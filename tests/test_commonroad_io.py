@@ -313,3 +313,23 @@ def test_export_centres_a_lane_on_the_path(edges, moved, tmp_path):
     offset = [back.path.lateral_offset(*road.point(float(si))[:2], float(si)) for si in s]
     assert np.allclose(offset, -moved, atol=0.02)
     assert any("lane centre" in n for n in notes) == (moved != 0.0)
+
+
+def test_export_keeps_a_recorded_cars_lifetime(tmp_path):
+    xml = _straight_file(tmp_path, obstacles=[_car(20, 120.0, 10.0, 50, 30), _car(21, 20.0, 10.0, 0, 20)])
+    sc = load_commonroad(xml)
+    export_commonroad(sc, tmp_path / "again.xml")
+    back = load_commonroad(tmp_path / "again.xml").obstacles  # in the same order, renumbered
+    for ob, again in zip(sc.obstacles, back, strict=True):  # was present, parked, before it entered and after
+        for t in (0.0, 1.0, 3.0, 6.0, 9.0):
+            assert again.present(t) == ob.present(t), (ob.name, t)
+
+
+def test_a_perception_fault_with_road_users_that_come_and_go(tmp_path):
+    from scenarios.closed_loop import run_closed_loop
+    from scenarios.faults import Faults
+
+    xml = _straight_file(tmp_path, obstacles=[_car(20, 120.0, 10.0, 50, 30), _car(21, 20.0, 10.0, 0, 20)])
+    sc = dataclasses.replace(load_commonroad(xml), duration_s=6.0)
+    res = run_closed_loop(sc, "mppi", samples=64, seed=0, faults=Faults(dropout_s=0.2))  # zip() raised
+    assert res.summary["end"] != "plant_failure"
