@@ -70,6 +70,9 @@ class Scenario:
         changes: dict[str, float] = {}
         if mu is not None:
             changes["mu"] = SCENARIO["mu"].check(mu, "--mu")
+            if self.faults.road_mu is not None:  # the fault sets the road's friction: --mu would be ignored
+                raise ValueError(f"--mu {mu:g}: scenario {self.name!r} sets the road's friction in its "
+                                 f"[faults] road_mu = {self.faults.road_mu:g}, which would replace it")
         if ttc_s is not None:
             if self.reveal != "ttc":
                 raise ValueError(f"--ttc: scenario {self.name!r} reveals its obstacles by {self.reveal!r}, "
@@ -266,6 +269,11 @@ def _road_rules(road: dict, where: str) -> None:
     left, right = road["left_edge_m"], road["right_edge_m"]
     if not left > right:
         raise ValueError(f"{where}.left_edge_m = {left!r}: must be > {where}.right_edge_m = {right!r}")
+    for i, (_, kappa) in enumerate(road["pieces"]):
+        edge = left if kappa > 0 else right  # the inner edge of the turn
+        if kappa * edge >= 1.0:  # that edge at or beyond the arc's centre: offsets are meaningless there
+            raise ValueError(f"{where}.pieces[{i}] curvature {kappa!r} 1/m: a radius of "
+                             f"{1 / abs(kappa):.2f} m is inside the road (edge at {edge!r} m on that side)")
     # one path segment per piece; the controller checks them against its own n_path_segments slots (a
     # setting: the file cannot know it)
 
@@ -282,9 +290,10 @@ def _unique_names(items: list[dict], where: str) -> None:
 
 def _scenario_rules(d: dict, where: str) -> None:
     left, right = d["road"]["left_edge_m"], d["road"]["right_edge_m"]
-    if not right < d["ego_y_m"] < left:
-        raise ValueError(f"ego_y_m = {d['ego_y_m']!r}: must be between road.right_edge_m = {right!r} and "
-                         f"road.left_edge_m = {left!r}")
+    half = 0.5 * VehicleParams().body_width_m  # the car starts on the road, not across its edge
+    if not right + half <= d["ego_y_m"] <= left - half:
+        raise ValueError(f"ego_y_m = {d['ego_y_m']!r}: the car ({2 * half:.2f} m wide) must start between "
+                         f"road.right_edge_m = {right!r} and road.left_edge_m = {left!r}")
 
 
 # --- the file format: one line per key --------------------------------------------------------------
@@ -310,6 +319,23 @@ def _reveal_rules(reveal: dict, where: str) -> None:
         if key in reveal and reveal["kind"] != kind:
             raise ValueError(f"{_join(where, key)} = {reveal[key]!r}: only read with kind = {kind!r}, but "
                              f"{_join(where, 'kind')} = {reveal['kind']!r}")
+def _obstacle_rules(ob: dict, where: str) -> None:
+    """With a `track` the obstacle follows it: a velocity, heading or start time would be ignored, and its
+    position must be the track's first."""
+    if "track" not in ob:
+        if ob.get("track_lifetime"):
+            raise ValueError(f"{_join(where, 'track_lifetime')}: needs a track")
+        return
+    ignored = [k for k in ("vx_mps", "vy_mps", "heading_rad", "start_s") if k in ob]
+    if ignored:
+        raise ValueError(f"{_join(where, ignored[0])}: ignored with a track (the obstacle follows the "
+                         "track's positions and headings); leave it out")
+    t0, x0, y0, _ = ob["track"][0]
+    if abs(ob["x_m"] - x0) > 1e-6 or abs(ob["y_m"] - y0) > 1e-6:
+        raise ValueError(f"{_join(where, 'x_m')}, y_m = ({ob['x_m']!r}, {ob['y_m']!r}): with a track they "
+                         f"must be its first position ({x0!r}, {y0!r})")
+
+
 OBSTACLE = {  # the fields of scenarios.world.Obstacle; OPTIONAL ones take its defaults
     "name": Key(text),
     "x_m": Key(number()),
@@ -333,14 +359,14 @@ OCCLUDER = {
 SCENARIO = {
     "name": Key(text, ""),  # empty: the file's stem
     "description": Key(text, ""),
-    "mu": Key(number(gt=0, le=3)),
+    "mu": Key(number(ge=0.05, le=2)),  # the plant's range (DoubleTrackPlant.mu)
     "speed_mps": Key(number(gt=0, le=MAX_SPEED_MPS)),
     "duration_s": Key(number(gt=0, le=MAX_DURATION_S), 10.0),
     "goal_s_m": Key(number(gt=0, allow_inf=True), math.inf),  # inf: no goal
     "ego_y_m": Key(number(), 0.0),
     "road": Key(table(ROAD, _road_rules), {}),
     "reveal": Key(table(REVEAL, _reveal_rules), {}),
-    "obstacles": Key(array_of(table(OBSTACLE), rule="an array of tables ([[obstacles]])",
+    "obstacles": Key(array_of(table(OBSTACLE, _obstacle_rules), rule="an array of tables ([[obstacles]])",
                               cross=_unique_names), []),
     "occluders": Key(array_of(table(OCCLUDER), rule="an array of tables ([[occluders]])"), []),
     "facts": Key(map_of(text), {}),

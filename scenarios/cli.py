@@ -8,6 +8,7 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -110,7 +111,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
     faults = _faults(args.fault, args.mu)
     _check_path_slots(scenario, [args.controller], mppi, nlp)
-    for note in unread_settings(args.controller, overrides):
+    for note in unread_settings(args.controller, overrides, _command_line_settings(args)):
         log.warning(f"note: {note}")
     out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}/{args.controller}")
     res = run_one(args.scenario, args.controller, args.backend, args.seed, args.samples, args.mu, args.ttc,
@@ -252,7 +253,7 @@ def with_shared_settings(nlp, overrides: dict[str, object]):
 
 
 def _check_runs(scenarios, controllers, overrides: dict[str, object], nlp, backend: str,
-                samples: int) -> None:
+                samples: int, command_line: Any = None) -> None:
     """The checks `run` and `compare` make, for every scenario of a campaign or sweep, before anything is
     written: the road fits the path slots, the control period is a whole number of plant steps; notes on
     settings no controller reads."""
@@ -267,16 +268,17 @@ def _check_runs(scenarios, controllers, overrides: dict[str, object], nlp, backe
             plant_steps_per_period(settings.dt_s)
     for name in scenarios:
         _check_path_slots(catalog.load(name), controllers, mppi, nlp)
-    for note in unread_settings(controllers, overrides):
+    for note in unread_settings(controllers, overrides, command_line):
         log.warning(f"note: {note}")
 
 
-def unread_settings(controllers, overrides: dict[str, object]) -> list[str]:
-    """Notes on --setting / [mppi] values that none of `controllers` (a name or several) reads."""
+def unread_settings(controllers, overrides: dict[str, object], command_line: Any = None) -> list[str]:
+    """Notes on --setting / [mppi] values that none of `controllers` (a name or several) reads;
+    `command_line`: the keys given by --setting (the NLP reads the shared ones among them only; None: all)."""
     names = [controllers] if isinstance(controllers, str) else list(controllers)
     idle = set(overrides)
     for name in names:
-        idle &= _idle_settings(name, overrides)
+        idle &= _idle_settings(name, overrides, command_line)
     if not idle or not names:
         return []
     if set(names) <= {"mppi", "mppi-zero"}:
@@ -288,12 +290,14 @@ def unread_settings(controllers, overrides: dict[str, object]) -> list[str]:
     return [f"{', '.join(sorted(idle))} only change(s) {why}"]
 
 
-def _idle_settings(controller: str, overrides: dict[str, object]) -> set[str]:
-    """The keys of `overrides` that `controller` does not read."""
+def _idle_settings(controller: str, overrides: dict[str, object], command_line: Any = None) -> set[str]:
+    """The keys of `overrides` that `controller` does not read (the NLP: the shared ones that --setting
+    gave; a settings file's [mppi] table is not the NLP's)."""
     if controller in ("mppi", "mppi-zero"):
         return set(overrides) & MMPPI_ONLY_SETTINGS
     if controller == "nlp":
-        return set(overrides) - SHARED_SETTINGS
+        given = set(overrides) if command_line is None else set(command_line)
+        return set(overrides) - (SHARED_SETTINGS & given)
     return set()
 
 
@@ -418,7 +422,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     task = user.task if user.vehicle_path else None
     campaign_spec(scenarios, controllers, args.seeds, args.backend, args.samples, args.first_seed, overrides,
                   faults, args.actuation, nlp, args.latency, task)  # every value before the output folder
-    _check_runs(scenarios, controllers, overrides, nlp, args.backend, args.samples)
+    _check_runs(scenarios, controllers, overrides, nlp, args.backend, args.samples,
+                _command_line_settings(args))
     from scenarios.sweep import folder_lock
 
     out = _output_dir(args.out)
@@ -443,7 +448,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                      nlp_settings=with_shared_settings(user.settings.nlp, _command_line_settings(args)),
                      task=user.task if user.vehicle_path else None)
     spec.check()  # every name and value before the output directory or a cluster is touched
-    _check_runs(spec.scenarios, spec.controllers, overrides, spec.nlp_settings, spec.backend, spec.samples)
+    _check_runs(spec.scenarios, spec.controllers, overrides, spec.nlp_settings, spec.backend, spec.samples,
+                _command_line_settings(args))
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
     from scenarios.sweep import folder_lock

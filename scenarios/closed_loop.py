@@ -185,6 +185,11 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     faults = scenario.faults.merged(**(faults.active if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
+    file_vehicle = dict(getattr(task, "vehicle", ()) or ())
+    if faults.mu_estimate is not None and "mu" in file_vehicle:
+        # both set the controller's belief about the friction: the file's mu would silently win
+        raise ValueError(f"the vehicle file sets mu = {file_vehicle['mu']!r} and a fault sets the "
+                         f"controller's friction estimate mu_estimate = {faults.mu_estimate!r}: use one")
     own_controller = not isinstance(controller, str)
     ctl = controller if own_controller else make_controller(controller, believed, backend, seed, samples,
                                                              settings, task)

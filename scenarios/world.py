@@ -196,7 +196,7 @@ class Perception:
         front = front_bumper(float(ego_xy[0]), float(ego_xy[1]), psi, self.body)
         if self.reveal == "visible":
             return any(line_of_sight(front, c, self.occluders) for c in ob.polygon(t_s))
-        ttc = time_to_collision(front, heading, speed, ob, t_s)
+        ttc = time_to_collision(front, heading, speed, ob, t_s, 0.5 * self.body.body_width_m)
         return ttc <= self.reveal_ttc_s
 
     def perceive(self, t_s: float, ego_xy: np.ndarray, psi: float, speed: float) -> np.ndarray:
@@ -216,11 +216,20 @@ class Perception:
 
 
 def time_to_collision(front: np.ndarray, heading: np.ndarray, speed: float, ob: Obstacle,
-                      t_s: float) -> float:
-    """Longitudinal gap from the ego front bumper to the obstacle's near face over the closing speed [s]."""
+                      t_s: float, half_width_m: float = 0.5 * VehicleParams().body_width_m) -> float:
+    """Longitudinal gap from the ego front bumper to the obstacle's near face over the closing speed [s].
+
+    An obstacle wholly behind the front bumper is not ahead: inf (an overtaking car or one already passed
+    revealed everything at t = 0 with `together`). One level with the bumper is 0 only where it overlaps
+    the car's width (`half_width_m` either side of the heading line), else inf (a parked car beside)."""
     corners = ob.polygon(t_s)
-    gap = float(np.min((corners - front) @ heading))
+    along = (corners - front) @ heading
+    gap = float(np.min(along))
     closing = speed - float(ob.velocity(t_s) @ heading)
+    if float(np.max(along)) < 0:
+        return math.inf
     if gap <= 0:
-        return 0.0
+        lateral = (corners - front) @ np.array([-heading[1], heading[0]])
+        beside = float(np.min(lateral)) > half_width_m or float(np.max(lateral)) < -half_width_m
+        return math.inf if beside else 0.0
     return gap / closing if closing > 1e-6 else math.inf

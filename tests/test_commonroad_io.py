@@ -333,3 +333,16 @@ def test_a_perception_fault_with_road_users_that_come_and_go(tmp_path):
     sc = dataclasses.replace(load_commonroad(xml), duration_s=6.0)
     res = run_closed_loop(sc, "mppi", samples=64, seed=0, faults=Faults(dropout_s=0.2))  # zip() raised
     assert res.summary["end"] != "plant_failure"
+
+
+def test_export_says_what_it_drops(tmp_path):
+    ours = catalog.load("dlc-ttc2.0")
+    box = dataclasses.replace(ours.obstacles[0], radius_m=3.0)
+    from scenarios.faults import Faults
+
+    changed = dataclasses.replace(ours, obstacles=(box, *ours.obstacles[1:]), ego_y_m=0.5,
+                                  faults=Faults(state_noise=True))
+    notes = " | ".join(export_commonroad(changed, tmp_path / "e.xml"))
+    for part in ("faults {'state_noise': True} dropped", f"radius_m of {box.name} dropped",
+                 "+0.50 m off the path"):
+        assert part in notes, notes

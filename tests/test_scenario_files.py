@@ -136,6 +136,11 @@ BAD = [
     ("goal_s_m", -INF, None),
     ("mu", "1.0", None),
     ("mu", 3.5, None),
+    ("mu", 2.5, None),  # in the file's old range, refused by the plant only after the output folder existed
+    ("mu", 0.01, None),
+    ("ego_y_m", 5.0, ("ego_y_m = 5.0", "must start between")),  # the body across the edge: off road at 0 s
+    ("road.pieces", [[10.0, 0.0], [10.0, 0.25]], ("road.pieces[1] curvature 0.25", "inside the road")),
+    ("obstacles[0].track_lifetime", True, ("obstacles[0].track_lifetime", "needs a track")),
     ("mu", None, ("mu: missing",)),
     ("speed_mps", INF, None),
     ("name", 3, None),
@@ -265,3 +270,39 @@ def test_a_threshold_of_another_reveal_kind_is_refused(tmp_path):
         catalog.load(str(write(tmp_path, data)))
     del data["reveal"]["ttc_s"]
     assert catalog.load(str(write(tmp_path, data))).reveal_distance_m == catalog.REVEAL_DEFAULTS["distance_m"]
+
+
+def test_an_obstacles_track_decides_its_motion(tmp_path):
+    track = [[0.0, 115.0, 0.0, 0.0], [2.0, 115.0, 5.0, 1.5]]
+    d = with_change("obstacles[0].track", track)
+    assert catalog.load(str(write(tmp_path, d))).obstacles[0].centre(1.0).tolist() == [115.0, 2.5]
+    set_key(d, "obstacles[0].vx_mps", -10.0)  # was accepted and ignored
+    with pytest.raises(ValueError, match=r"obstacles\[0\]\.vx_mps: ignored with a track"):
+        catalog.load(str(write(tmp_path, d)))
+    d = with_change("obstacles[0].track", track)
+    set_key(d, "obstacles[0].x_m", 60.0)
+    with pytest.raises(ValueError, match="must be its first position"):
+        catalog.load(str(write(tmp_path, d)))
+
+
+def test_a_road_friction_fault_and_mu_override_conflict(tmp_path):
+    d = with_change("faults.road_mu", 0.5)
+    sc = catalog.load(str(write(tmp_path, d)))
+    with pytest.raises(ValueError, match="road_mu = 0.5, which would replace it"):
+        sc.with_overrides(mu=0.8)  # the run (and every cell of a --mu sweep) ran at 0.5
+
+
+def test_ttc_of_obstacles_behind_beside_and_ahead():
+    import numpy as np
+
+    from scenarios.world import time_to_collision
+
+    front, heading = np.array([0.0, 0.0]), np.array([1.0, 0.0])
+    behind = Obstacle("overtaker", -30.0, 3.5, vx_mps=25.0)  # TTC 0 revealed everything with `together`
+    beside = Obstacle("parked", 0.5, 3.5)
+    touching = Obstacle("touching", 0.5, 0.5)
+    ahead = Obstacle("ahead", 20.7, 0.0)
+    assert time_to_collision(front, heading, 10.0, behind, 0.0) == math.inf
+    assert time_to_collision(front, heading, 10.0, beside, 0.0) == math.inf
+    assert time_to_collision(front, heading, 10.0, touching, 0.0) == 0.0
+    assert time_to_collision(front, heading, 10.0, ahead, 0.0) == pytest.approx(2.0)

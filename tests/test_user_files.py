@@ -151,3 +151,17 @@ def test_bad_setting_flags_fail_before_anything_runs(tmp_path, capsys, command, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and re.search(message, err), err
     assert not out.exists()
+
+
+def test_a_vehicle_files_mu_and_a_friction_estimate_fault_conflict(tmp_path):
+    from scenarios import catalog
+    from scenarios.closed_loop import run_closed_loop
+    from scenarios.faults import Faults
+    from scenarios.user_files import UserFiles
+
+    vehicle = tmp_path / "car.toml"
+    vehicle.write_text("[vehicle]\nmu = 0.9\n")
+    task = UserFiles.load(str(vehicle), None).task
+    with pytest.raises(ValueError, match="mu_estimate = 0.5: use one"):  # the file's mu silently won
+        run_closed_loop(catalog.load("dlc-ttc2.0"), "mppi", samples=64, task=task,
+                        faults=Faults(mu_estimate=0.5))
