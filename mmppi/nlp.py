@@ -322,23 +322,33 @@ class NLPController:
         against maximum braking (steering held) as a stopped solve's iterate against the fallback
         (`prefer_iterate`; `unconverged = "fallback"`: braking), and the next step starts from the plan
         applied."""
-        tr = self.problem
-        _, U_guess = tr.unpack(w)
-        U_guess = np.clip(U_guess, self.u_lo, self.u_hi)
-        U_brake = np.clip(self.task.braking_sequence(x, self.settings.horizon), self.u_lo, self.u_hi)
-        X_g, J_g = tr.roll(x, U_guess, p)
-        X_b, J_b = tr.roll(x, U_brake, p)
-        if not np.all(np.isfinite(X_g)):
-            J_g = math.nan
+        _, U_guess = self.problem.unpack(w)
+        U_brake = self.task.braking_sequence(x, self.settings.horizon)
+        better, (U_guess, X_g, J_g), (U_brake, X_b, J_b) = self._judge(x, p, U_guess, U_brake)
         status = f"{status}: every step raised the merit"
-        keep = self.settings.unconverged == "best" and prefer_iterate(
-            tr.min_overlap_margin(X_g, p) >= 0, J_g, tr.min_overlap_margin(X_b, p) >= 0, J_b)
-        if not keep:
+        if not (self.settings.unconverged == "best" and better):
             return self._fallback(x, obs, p, f"{status}; braking applied (cost {J_b:.4g} against the "
                                   f"guess's {J_g:.4g})", True, timings, t0, rolled=(U_brake, X_b, J_b))
         self.solved_last = False
         return self._plan(x, obs, U_guess, X_g, J_g, False, f"{status}; the guess is kept (cost {J_g:.4g} "
                           f"against braking's {J_b:.4g})", timings, t0, converged=False)
+
+    def _judge(self, x: np.ndarray, p: np.ndarray, U_candidate: np.ndarray,
+               U_alternative: np.ndarray) -> tuple:
+        """(whether the candidate is the better plan, (U, X, J) of the candidate, (U, X, J) of the
+        alternative): both clipped to the rate limits and rolled out from x on the model, ranked by
+        `prefer_iterate` (overlap-free first, then the lower smooth cost; a non-finite rollout never wins)."""
+        tr, rolled = self.problem, []
+        for U in (U_candidate, U_alternative):
+            U = np.clip(U, self.u_lo, self.u_hi)
+            X, J = tr.roll(x, U, p)
+            rolled.append((U, X, J))
+        (U_c, X_c, J_c), (_, X_a, J_a) = rolled
+        if not np.all(np.isfinite(X_c)):
+            J_c = math.nan
+        better = prefer_iterate(tr.min_overlap_margin(X_c, p) >= 0, J_c,
+                                tr.min_overlap_margin(X_a, p) >= 0, J_a)
+        return better, (U_c, X_c, J_c), rolled[1]
 
     def _stopped_solve(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray, w: np.ndarray,
                        res: dict[str, Any], status: str, shift: bool, timings: dict[str, float],
@@ -347,16 +357,10 @@ class NLPController:
         (module docstring), both rolled out from x on the model, so the applied plan is never the worse of
         the two on the model. Either way the next solve starts from the iterate and its multipliers
         (IPOPT goes on where it stopped)."""
-        tr = self.problem
-        X_iter, U_iter = tr.unpack(w)
-        U_iter = np.clip(U_iter, self.u_lo, self.u_hi)
-        U_fb = np.clip(self._fallback_inputs(x, shift), self.u_lo, self.u_hi)
-        X_it, J_it = tr.roll(x, U_iter, p)
-        X_fb, J_fb = tr.roll(x, U_fb, p)
-        if not np.all(np.isfinite(X_it)):
-            J_it = math.nan
-        free_it, free_fb = tr.min_overlap_margin(X_it, p) >= 0, tr.min_overlap_margin(X_fb, p) >= 0
-        if not prefer_iterate(free_it, J_it, free_fb, J_fb):
+        X_iter, U_iter = self.problem.unpack(w)
+        better, (U_iter, X_it, J_it), (U_fb, X_fb, J_fb) = self._judge(x, p, U_iter,
+                                                                     self._fallback_inputs(x, shift))
+        if not better:
             plan = self._fallback(x, obs, p, f"{status}; its last iterate was the worse plan", shift, timings,
                                   t0, rolled=(U_fb, X_fb, J_fb))
             lam_x, lam_g = np.asarray(res["lam_x"]).ravel(), np.asarray(res["lam_g"]).ravel()

@@ -96,17 +96,19 @@ def _run_campaign_locked(spec: Any, out_dir: Path, jobs: int) -> list[dict[str, 
     cells_dir = out_dir / "sweep"
     reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in cells})
     count, n_runs = [0], len(cells) - reused  # the counter and the ETA count the runs to run
+    written: set[Path] = set()  # the summaries this campaign wrote as its runs finished
 
     def record(row: dict[str, Any]) -> None:
         count[0] += 1
         _record(row["summary"], out_dir, count[0], n_runs, t0)
+        written.add(_run_dir(out_dir, row["summary"]))
 
     log.info(f"campaign: {len(cells)} runs, {reused} already done in {cells_dir} (same code and settings: "
              f"reused), {n_runs} to run")
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
     done = done_cells(cells_dir)
     rows = [done[c["cell_id"]]["summary"] for c in cells]
-    _only_this_campaigns_summaries(out_dir, rows)
+    _only_this_campaigns_summaries(out_dir, rows, written)
     table = aggregate_table(rows) + "\n" + timing_table(rows) + failure_notes(rows) + provenance(spec, rows)
     write_text_atomic(table_path, table)
     print("\n" + table)
@@ -123,14 +125,16 @@ def _run_dir(out_dir: Path, s: dict[str, Any]) -> Path:
     return out_dir / s["scenario"] / s["controller"] / f"seed{s['seed']}"
 
 
-def _only_this_campaigns_summaries(out_dir: Path, rows: list[dict[str, Any]]) -> None:
-    """Every run of this campaign has its `summary.json` (the reused ones too), and no other run has one:
-    a folder reused with other seeds, settings or code shows only what its table counts."""
+def _only_this_campaigns_summaries(out_dir: Path, rows: list[dict[str, Any]], written: set[Path]) -> None:
+    """Every run of this campaign has its `summary.json` (the reused ones written now; `written`: the run
+    folders whose summary this campaign wrote already), and no other run has one: a folder reused with
+    other seeds, settings or code shows only what its table counts."""
     ours = set()
     for s in rows:
         run_dir = _run_dir(out_dir, s)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_dir / "summary.json", s)
+        if run_dir not in written:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(run_dir / "summary.json", s)
         ours.add(run_dir)
     scenarios = {s["scenario"] for s in rows}
     for path in out_dir.glob("*/*/seed*/summary.json"):

@@ -258,18 +258,24 @@ def _check_runs(scenarios, controllers, overrides: dict[str, object], nlp, backe
     written: the road fits the path slots, the control period is a whole number of plant steps; notes on
     settings no controller reads."""
     from scenarios import catalog
-    from scenarios.closed_loop import plant_steps_per_period
     from scenarios.user_files import mppi_settings
 
-    sampling = [c for c in controllers if c != "nlp"]
-    mppi = mppi_settings(overrides, backend, samples, 0) if sampling else None
-    for settings in (mppi, nlp if "nlp" in controllers else None):
-        if settings is not None:
-            plant_steps_per_period(settings.dt_s)
+    mppi = mppi_settings(overrides, backend, samples, 0) if any(c != "nlp" for c in controllers) else None
+    _check_periods(mppi, nlp if "nlp" in controllers else None)
     for name in scenarios:
         _check_path_slots(catalog.load(name), controllers, mppi, nlp)
     for note in unread_settings(controllers, overrides, command_line):
         log.warning(f"note: {note}")
+
+
+def _check_periods(*settings) -> None:
+    """Each controller's period is a whole number of plant steps (None: the defaults), before anything
+    is written."""
+    from scenarios.closed_loop import plant_steps_per_period
+
+    for s in settings:
+        if s is not None:
+            plant_steps_per_period(s.dt_s)
 
 
 def unread_settings(controllers, overrides: dict[str, object], command_line: Any = None) -> list[str]:
@@ -305,7 +311,6 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
     """(MPPISettings or None, NLPSettings, the MPPISettings overrides) from --settings, --setting,
     --nlp-settings, --nlp-solver and the run flags (None: the controller's defaults with --backend,
     --samples and --seed). `sampling`: a sampling controller will run, so --samples is checked now."""
-    from scenarios.closed_loop import plant_steps_per_period
     from scenarios.user_files import mppi_settings
 
     overrides = _mppi_overrides(args, user)  # checked there
@@ -316,9 +321,7 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
         except ValueError as err:
             raise ValueError(f"--samples {args.samples}: {err}") from None
     nlp = with_shared_settings(_nlp_for(args, user), _command_line_settings(args))
-    for settings in (mppi, nlp):  # a period the plant cannot run, before anything is written
-        if settings is not None:
-            plant_steps_per_period(settings.dt_s)
+    _check_periods(mppi, nlp)
     return mppi, nlp, overrides
 
 
@@ -416,14 +419,13 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     if args.seeds < 1 or args.jobs < 1:
         raise ValueError(f"--seeds {args.seeds} and --jobs {args.jobs}: each must be >= 1")
     user = _user_files(args)
-    overrides = _mppi_overrides(args, user)
-    nlp = with_shared_settings(_nlp_for(args, user), _command_line_settings(args))
+    overrides, command_line = _mppi_overrides(args, user), _command_line_settings(args)
+    nlp = with_shared_settings(_nlp_for(args, user), command_line)
     controllers, faults = tuple(_controllers(args.controllers)), _faults(args.fault)
     task = user.task if user.vehicle_path else None
     campaign_spec(scenarios, controllers, args.seeds, args.backend, args.samples, args.first_seed, overrides,
                   faults, args.actuation, nlp, args.latency, task)  # every value before the output folder
-    _check_runs(scenarios, controllers, overrides, nlp, args.backend, args.samples,
-                _command_line_settings(args))
+    _check_runs(scenarios, controllers, overrides, nlp, args.backend, args.samples, command_line)
     from scenarios.sweep import folder_lock
 
     out = _output_dir(args.out)
@@ -438,18 +440,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.sweep import SweepSpec, parse_values, run_sweep
 
     user = _user_files(args)
-    overrides = _mppi_overrides(args, user)
+    overrides, command_line = _mppi_overrides(args, user), _command_line_settings(args)
     spec = SweepSpec(scenarios=tuple(args.scenario or ()), ttc_s=parse_values(args.ttc, "ttc"),
                      mu=parse_values(args.mu, "mu"), speed_mps=parse_values(args.speed, "speed"),
                      seeds=args.seeds, first_seed=args.first_seed,
                      controllers=tuple(_controllers(args.controllers)), backend=args.backend,
                      plant=args.plant, samples=args.samples, actuation=args.actuation,
                      overrides=tuple(sorted(overrides.items())),
-                     nlp_settings=with_shared_settings(user.settings.nlp, _command_line_settings(args)),
+                     nlp_settings=with_shared_settings(user.settings.nlp, command_line),
                      task=user.task if user.vehicle_path else None)
     spec.check()  # every name and value before the output directory or a cluster is touched
     _check_runs(spec.scenarios, spec.controllers, overrides, spec.nlp_settings, spec.backend, spec.samples,
-                _command_line_settings(args))
+                command_line)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
     from scenarios.sweep import folder_lock

@@ -64,8 +64,9 @@ def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[
     if scenario is not None and scenario.obstacles and first < n - 1:
         tr = result.trace
         t = [float(v) for v in tr["t_s"]]
-        here = [[ob.centre(t[k]) for ob in scenario.obstacles if ob.present(t[k])] for k in range(n)]
-        gap = [min((math.hypot(tr["x_m"][k] - c[0], tr["y_m"][k] - c[1]) for c in here[k]), default=math.inf)
+        gap = [min((math.hypot(tr["x_m"][k] - c[0], tr["y_m"][k] - c[1])
+                    for c in (ob.centre(t[k]) for ob in scenario.obstacles if ob.present(t[k]))),
+                   default=math.inf)
                for k in range(first, n)]
         middle = first + int(np.argmin(gap))
     return sorted({first, middle, n - 1})

@@ -392,7 +392,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, scheduler: str | None = None, work
         return _run_sweep_locked(spec, out_dir, scheduler, workers, progress, on_result)
 
 
-_HELD: dict[Path, int] = {}  # folders this process holds the lock of, and how often (re-entrant)
+_HELD: set[Path] = set()  # folders whose lock this process holds (re-entrant: an inner hold is a no-op)
 
 
 @contextlib.contextmanager
@@ -404,11 +404,7 @@ def folder_lock(out_dir: Path) -> Any:
 
     key = Path(out_dir).resolve()
     if key in _HELD:
-        _HELD[key] += 1
-        try:
-            yield
-        finally:
-            _HELD[key] -= 1
+        yield
         return
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     handle = open(key / ".lock", "w")  # noqa: SIM115 - held for the whole sweep
@@ -417,11 +413,11 @@ def folder_lock(out_dir: Path) -> Any:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise ValueError(f"{out_dir}: another sweep or campaign is writing to this folder") from None
-        _HELD[key] = 1
+        _HELD.add(key)
         try:
             yield
         finally:
-            del _HELD[key]
+            _HELD.discard(key)
     finally:
         handle.close()
 
