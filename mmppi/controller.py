@@ -39,6 +39,7 @@ reason (`Plan.fallback`, `Plan.status`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -277,6 +278,8 @@ class MPPI(_SamplingController):
         s, timings = self.settings, {}
         p, obs = self.task.params(x, obstacles, path, v_ref_mps)
         encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
+        if encounter is not None:  # its TCPA and obstacle are reported; it has no modes to activate
+            encounter = dataclasses.replace(encounter, critical=False, reason="")
         counts = [s.samples]
         self.ws.load(x, p, {"prior": self.prior(x, obs, path)})
         ev = self.ws.evaluate(["prior"], counts, self.zero_noise, self.temperature_rule, timings)

@@ -9,11 +9,17 @@ with p_rel, v_rel its position and velocity relative to the ego,
     DCPA = |p_rel + v_rel max(TCPA, 0)|  (distance at that point)
 
 An encounter starts when an approaching obstacle (TCPA > 0) has TCPA below the threshold (2 s, the
-paper's rule; `dcpa_gate` optionally also asks for a DCPA small enough for a collision). It then *latches*:
-braking raises the TCPA (the closing speed falls), so the modes stay active after the TCPA rises above the
-threshold until the encounter is over: no obstacle is on a collision course any more (approaching with a
-DCPA below the collision distance, or ahead at standstill relative to the ego) -- it was passed, or the
-ego's course now misses it -- or the ego has stopped (speed below 0.1 m/s for 0.5 s).
+paper's rule; `dcpa_gate` optionally also asks for a DCPA small enough for a collision); once the ego has
+stopped (speed below 0.1 m/s for 0.5 s) only an obstacle that itself moves (faster than 0.1 m/s) starts
+one. It then *latches*: braking raises the TCPA (the closing speed falls), so the modes stay active after
+the TCPA rises above the threshold until the encounter is over:
+
+* no obstacle approaches any more (each was passed), or
+* obstacles approach but none is on a collision course (approaching with a DCPA below the collision
+  distance, or ahead at standstill relative to the ego) for `MISS_HOLD_S` in a row -- the ego's course now
+  misses them; the hold keeps one step's heading (DCPA swings by metres with the heading at 20-30 m) from
+  ending an encounter that braking, having raised the TCPA above 2 s, could not start again -- or
+* the ego has stopped.
 
 All sequences are (T, nu) arrays of [steer rate, jerk], within the rate limits, and start from the current
 steer angle and acceleration of the state.
@@ -37,6 +43,8 @@ MODES = ("prior", "brake", "accel", "evasive")
 STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
 #: Relative speeds below this are "at rest relative to the ego" [m/s].
 REST_SPEED_MPS = 1e-3
+#: An encounter whose obstacles still approach ends only after none was on a collision course this long [s].
+MISS_HOLD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -120,10 +128,11 @@ def _assess(x: np.ndarray, obs: np.ndarray, veh: VehicleParams,
 
 def most_critical(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim: Limits,
                   tcpa_threshold_s: float, dcpa_gate: bool = False,
-                  assessed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Encounter | None:
+                  assessed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                  can_trigger: np.ndarray | None = None) -> Encounter | None:
     """The most critical obstacle (`_critical_order`), `critical` when some approaching obstacle has a TCPA
-    below the threshold (with `dcpa_gate`: and a DCPA small enough for a collision); None without
-    obstacles. No latching (`ModeActivation` adds it)."""
+    below the threshold (with `dcpa_gate`: and a DCPA small enough for a collision; with `can_trigger`, an
+    (n,) bool mask: and is one of those); None without obstacles. No latching (`ModeActivation` adds it)."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     if len(obs) == 0:
         return None
@@ -133,6 +142,8 @@ def most_critical(x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams, lim:
     within = (t > 0) & (t < tcpa_threshold_s)
     if dcpa_gate:
         within &= d < collision_distance_m(obs, veh, lim)
+    if can_trigger is not None:
+        within &= can_trigger
     triggered = bool(within.any())
     return Encounter(i, float(max(t[i], 0.0)), float(d[i]), triggered, "tcpa" if triggered else "")
 
@@ -149,9 +160,10 @@ class ModeActivation:
     dt_s: float = 0.05
     latched: bool = False
     slow_steps: int = 0
+    miss_steps: int = 0
 
     def reset(self) -> None:
-        self.latched, self.slow_steps = False, 0
+        self.latched, self.slow_steps, self.miss_steps = False, 0, 0
 
     def update(self, x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams,
                lim: Limits) -> Encounter | None:
@@ -163,11 +175,17 @@ class ModeActivation:
             self.latched = False
             return None
         assessed = _assess(x, obs, veh, lim)
-        enc = most_critical(x, obs, veh, lim, self.tcpa_threshold_s, self.dcpa_gate, assessed)
-        if enc.critical and not stopped:
+        # at a standstill only an obstacle that moves itself can start an encounter (a static one only
+        # approaches a creeping ego, whose stop ended the last encounter)
+        movers = np.hypot(obs[:, 2], obs[:, 3]) > STOP_SPEED_MPS if stopped else None
+        enc = most_critical(x, obs, veh, lim, self.tcpa_threshold_s, self.dcpa_gate, assessed, movers)
+        on_course, approaching = bool(assessed[2].any()), bool((assessed[0] > 0).any())
+        self.miss_steps = 0 if on_course else self.miss_steps + 1
+        if enc.critical:
             self.latched = True
             return enc
-        if self.latched and not stopped and bool(assessed[2].any()):
+        missed_long = self.miss_steps * self.dt_s >= MISS_HOLD_S - 1e-9
+        if self.latched and not stopped and (on_course or (approaching and not missed_long)):
             return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, True, "latched")
         self.latched = False
         return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, False)

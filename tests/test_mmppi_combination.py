@@ -12,7 +12,7 @@ from codegen import RolloutResult
 from mmppi.controller import MPPI, SAFETY_TERMS, MPPIZero, MultiModalMPPI, default_mode_weights
 from mmppi.evaluator import rollout_evaluator
 from mmppi.evasive import evasive_mode
-from mmppi.modes import MODES, ModeActivation
+from mmppi.modes import MISS_HOLD_S, MODES, STOP_HOLD_S, ModeActivation
 from mmppi.plan import ModeStats
 from mmppi.settings import MPPISettings
 from mmppi.weights import block_stats, importance_weights, mode_shares, overall_ess
@@ -164,8 +164,35 @@ def test_encounter_ends_when_the_course_misses_the_obstacle():
     assert act.update(ego(25.0), obstacle, veh, lim).critical
     braked = ego(10.0, x=15.0)  # TCPA 2.5 s: still active, latched (on a collision course)
     assert act.update(braked, obstacle, veh, lim).reason == "latched"
-    heading_away = ego(25.0, x=-15.0, psi=0.3)  # TCPA 2.1 s, heading 16 m past it: the encounter is over
-    assert not act.update(heading_away, obstacle, veh, lim).critical and not act.latched
+    heading_away = ego(25.0, x=-15.0, psi=0.3)  # TCPA 2.1 s, heading 16 m past it
+    for _ in range(int(round(MISS_HOLD_S / act.dt_s)) - 1):
+        assert act.update(heading_away, obstacle, veh, lim).reason == "latched"
+    assert not act.update(heading_away, obstacle, veh, lim).critical and not act.latched  # missed 0.5 s
+
+
+def test_one_step_off_course_does_not_end_the_encounter():
+    # braking raised the TCPA above 2 s: an encounter that ended here could not start again
+    veh, lim = VehicleParams(), Limits()
+    act = ModeActivation()
+    obstacle = np.array([[50.0, 0.0, 0.0, 0.0, 1.0]])
+    assert act.update(ego(30.0), obstacle, veh, lim).reason == "tcpa"  # TCPA 1.7 s
+    assert act.update(ego(8.0, x=20.0), obstacle, veh, lim).reason == "latched"  # TCPA 3.8 s
+    assert act.update(ego(8.0, x=21.0, psi=0.2), obstacle, veh, lim).reason == "latched"  # DCPA 5.8 m
+    assert act.update(ego(7.0, x=22.0), obstacle, veh, lim).reason == "latched"  # on course again
+    beyond = ego(25.0, x=55.0)  # passed: nothing approaches, over at once
+    assert not act.update(beyond, obstacle, veh, lim).critical and not act.latched
+
+
+def test_a_stopped_ego_meets_only_moving_obstacles():
+    veh, lim = VehicleParams(), Limits()
+    act = ModeActivation()
+    still = ego(0.0)
+    oncoming = np.array([[15.0, 0.0, -10.0, 0.0, 1.0]])  # TCPA 1.5 s, head-on
+    creeping_to_wall = np.array([[0.08, 0.0, 0.0, 0.0, 1.0]])  # TCPA 1.6 s at 0.05 m/s
+    for _ in range(int(round(STOP_HOLD_S / act.dt_s)) + 1):
+        act.update(still, np.zeros((0, 5)), veh, lim)
+    assert act.update(ego(0.05), creeping_to_wall, veh, lim).critical is False
+    assert act.update(still, oncoming, veh, lim).reason == "tcpa"
 
 
 def test_tcpa_alone_activates_by_default_and_dcpa_gate_is_an_option():
@@ -195,6 +222,12 @@ def test_baseline_samples_without_a_zero_noise_sample():
         first[cls.name] = float(np.abs(spy.eps[:, :, 0]).max())
     assert first["mppi"] > 0  # the paper's baseline: every sample perturbed
     assert first["mppi-zero"] == 0 and first["mmppi"] == 0
+
+
+def test_the_baseline_reports_no_active_modes():
+    plan = MPPI(SETTINGS, v_ref_mps=25.0).step(ego(25.0), OBSTACLE_AHEAD)
+    assert plan.tcpa_s < 2.0 and plan.modes_active_reason == ""
+    assert MultiModalMPPI(SETTINGS, v_ref_mps=25.0).step(ego(25.0), OBSTACLE_AHEAD).modes_active_reason
 
 
 def test_a_mode_with_a_zero_share_is_never_active():
