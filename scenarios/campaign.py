@@ -148,11 +148,14 @@ def _only_this_campaigns_summaries(out_dir: Path, rows: list[dict[str, Any]], wr
 
 
 def failure_notes(rows: list[dict[str, Any]]) -> str:
-    """Lines naming the runs that the simulation, not the controller, ended (a plant failure) and the
-    invalid ones: both count as failures in the table above, which has no column for them."""
+    """Lines naming the runs that the simulation, not the controller, ended (a plant failure), the invalid
+    ones and those whose end was no success of the controller (`controller_failure`): all count as failures
+    in the table above, which has no column for them."""
     lines = []
     for what, hit in (("ended in a plant failure", lambda r: r.get("end") == "plant_failure"),
-                      ("are invalid", lambda r: r.get("valid") is False)):
+                      ("are invalid", lambda r: r.get("valid") is False),
+                      ("reached the goal or stopped, but not by their controller (a stop after braking "
+                       "fallbacks, or no plan applied)", lambda r: bool(r.get("controller_failure")))):
         bad = [f"{r['scenario']} {controller_label(r)} seed {r['seed']}" for r in rows if hit(r)]
         if bad:
             lines.append(f"\n**{len(bad)} run(s) {what}** and count as failures above: {', '.join(bad)}.\n")
@@ -221,15 +224,17 @@ def _row(group: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def timing_table(rows: list[dict[str, Any]]) -> str:
-    """Per (scenario, controller): runs, fallback steps, unconverged NLP steps, solve mean / p99 / max."""
-    lines = ["| scenario | controller | runs | fallback steps | unconverged steps | "
-             "solve mean / worst p99 / worst max [ms] |", "|" + "---|" * 6]
+    """Per (scenario, controller): runs, fallback steps, unconverged NLP steps, dropped plans (--latency),
+    solve mean / p99 / max."""
+    lines = ["| scenario | controller | runs | fallback steps | unconverged steps | dropped plans | "
+             "solve mean / worst p99 / worst max [ms] |", "|" + "---|" * 7]
     for scen, ctl in _groups(rows):
         group = [r for r in rows if r["scenario"] == scen and controller_label(r) == ctl]
         mean = float(np.mean([r["solve_ms"]["mean"] for r in group]))
         p99, worst = max(r["solve_ms"]["p99"] for r in group), max(r["solve_ms"]["max"] for r in group)
         lines.append(f"| {scen} | {ctl} | {len(group)} | {sum(r.get('fallback_steps', 0) for r in group)} "
                      f"| {sum(r.get('unconverged_steps', 0) for r in group)} "
+                     f"| {sum(r.get('dropped_plans', 0) for r in group)} "
                      f"| {mean:.1f} / {p99:.1f} / {worst:.1f} |")
     return "\n".join(lines) + "\n"
 

@@ -36,6 +36,7 @@ from scenarios.actuation import DEFAULT_ACTUATION, Actuation
 from scenarios.catalog import Scenario
 from scenarios.faults import NOISE_STD, Faults
 from scenarios.metrics import (
+    StandingCheck,
     StopDetector,
     clearance_m,
     comes_towards,
@@ -238,7 +239,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
         return [ob for ob in world.obstacles
                 if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s <= t_s + 1e-9]
 
-    reveal_step, solve_ms, invalid = None, [], ""
+    reveal_step, solve_ms, invalid, dropped = None, [], "", 0
+    standing: StandingCheck | None = None  # the last confirmed stop's look at the road users' motion
     end_reason = "timeout"
     wall0 = time.perf_counter()
 
@@ -290,6 +292,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
         # with latency a solve of a whole period or more is dropped (delay = the period: never applied); the
         # actuators keep following the previous plan, and the next step plans afresh (docs/closed_loop.md)
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
+        dropped += delay == steps_per_ctrl
         for j in range(steps_per_ctrl):
             if j == delay:
                 act.apply(t, plan.u_applied, plan.u_plan, x_est[State.DELTA], x_est[State.AX])
@@ -350,7 +353,13 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
             seen = {ob.name for ob in seen_by(st.t_s)}
             blocked = rest == "justified" and any(ob.name in seen and not drives_away(along, across)
                                                   for ob, along, across in in_way)
-            if blocked and not any(comes_towards(along) for _, along, _ in in_way):
+            if blocked and (standing is None or not standing.holds_for(st.x_m, st.y_m, st.psi_rad)):
+                # whether the car, standing here, stays clear of every road user's true motion until
+                # the scenario's end (one coming from behind or across hits a car that stopped "safely")
+                standing = StandingCheck.at(st.x_m, st.y_m, st.psi_rad, st.t_s, scenario.duration_s,
+                                            world.obstacles, body)
+            if (blocked and standing is not None and standing.clear
+                    and not any(comes_towards(along) for _, along, _ in in_way)):
                 end_reason = "stopped"
                 events["stopped_before_first_obstacle"] = bool(path.project(st.x_m, st.y_m, theta)
                                                                < first_obstacle_s)
@@ -364,7 +373,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
 
     trace = {name: np.array([r[i] for r in rows]) for i, name in enumerate(TRACE_FIELDS)}
     outcome = {"collision": collision, "off_road": off_road, "end": end_reason, "min_clear": min_clear,
-               "invalid": invalid, "reveal_step": reveal_step}
+               "invalid": invalid, "reveal_step": reveal_step, "dropped": dropped}
     summary = _summary(world, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
                        outcome, events, plant, latency, time.perf_counter() - wall0)
     summary["faults"], summary["actuation"] = faults.active, actuation
@@ -378,6 +387,22 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
         summary["optimality"] = checker.summary()
     return RunResult(summary, trace, np.array(plans_xy), rollouts_xy, rollout_modes, selected, reveal_step,
                      events)
+
+
+def controller_failure(end: str, fallback_steps: int, dropped_plans: int, steps: int,
+                       latency: bool) -> str | None:
+    """Why a run that ended in the goal or a stop is still no success of its controller, or None.
+
+    A stop that the braking fallback may have made is not the controller's (a controller that fails at
+    every step brakes to a standstill; an obstacle in the way from the start made that a "safe stop"); the
+    fallback still counts as the controller's own safety net on the way to the goal. A run in which no
+    plan of the controller was applied (`--latency`, every solve a period or longer) was not controlled.
+    """
+    if end == "stopped" and fallback_steps:
+        return f"stopped after {fallback_steps} braking fallback step(s): the stop may be the fallback's"
+    if latency and steps and dropped_plans == steps:
+        return f"no plan was applied: all {steps} solves took a whole control period or longer"
+    return None
 
 
 def _faulty(perception: Any, rows: np.ndarray, t_s: float, faults: Faults, control_dt_s: float) -> np.ndarray:
@@ -404,7 +429,9 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
     st = sim.state
     end, collision, off_road = outcome["end"], outcome["collision"], outcome["off_road"]
     valid = not outcome["invalid"]
-    success = valid and not collision and not off_road and end in ("goal", "stopped")
+    failure = controller_failure(end, int(trace["fallback"].sum()), outcome["dropped"], len(solve_ms),
+                                 latency)
+    success = valid and not collision and not off_road and end in ("goal", "stopped") and failure is None
     solve_arr = np.array(solve_ms)
     after = slice(outcome["reveal_step"] or 0, None) if outcome["reveal_step"] is not None else slice(0, 0)
     ess = trace["ess"][after]
@@ -419,6 +446,7 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
         "mu": scenario.mu,
         "ttc_s": scenario.reveal_ttc_s if scenario.reveal == "ttc" else None,
         "success": bool(success), "valid": valid, "invalid_reason": outcome["invalid"] or None,
+        "controller_failure": failure,
         "collision": bool(collision), "off_road": bool(off_road),
         "loss_of_control": sim.loss_of_control is not None, "end": end,
         "min_clearance_m": float(min_clear) if math.isfinite(min_clear) else None,
@@ -447,6 +475,8 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
         "fallback_steps": int(trace["fallback"].sum()),
         # NLP MPC: steps whose solve stopped at its iteration or time limit and applied its last iterate
         "unconverged_steps": int(trace["unconverged"].sum()),
+        # --latency: plans whose solve took a whole period or more (never applied)
+        "dropped_plans": int(outcome["dropped"]),
         "ess_after_reveal": {"median": float(np.median(ess)), "min": float(ess.min())} if len(ess) else None,
         "plant": plant, "latency_mode": latency, "wall_time_s": wall_s, "events": events,
         "version": _version(),

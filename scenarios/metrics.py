@@ -9,6 +9,8 @@
   first obstacle" refer to it).
 * `corridor_obstacles`, `drives_away`, `comes_towards`: the obstacles in the way ahead with their
   velocities; whether one leaves the way, or comes towards a stopped car (its stop is then no safe state).
+* `StandingCheck`: whether a car standing where it stopped stays clear of every road user's true motion
+  until the scenario ends (a stop is no safe state if one comes from behind or across and hits it).
 * `path_blocked`: whether an obstacle stands in the ego's lane ahead, i.e. whether a stop is a stop *before
   an obstacle* (a success) or a stop with the way clear (the run goes on; docs/closed_loop.md).
 """
@@ -25,6 +27,11 @@ from model.path import ReferencePath
 from scenarios.world import Obstacle, body_corners_world, point_polygon_distance
 
 STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
+#: time step [s] of `StandingCheck`'s look ahead: a road user at 50 m/s moves 1 m a step, less than the
+#: ego circles' diameter plus the smallest obstacle, so no contact falls between two samples
+STANDING_STEP_S = 0.02
+#: a pose within this [m] (and 1e-3 rad) of the checked one reuses `StandingCheck`'s result
+STANDING_POSE_TOL_M = 0.01
 #: lateral room [m] on each side of the ego body that `path_blocked` still counts as blocked: a gap
 #: narrower than this beside an obstacle is no way through
 BLOCK_MARGIN_M = 0.5
@@ -85,6 +92,47 @@ class StopDetector:
         else:
             self.since_s, self.stopped = None, False
         return self.stopped
+
+
+@dataclass(frozen=True)
+class StandingCheck:
+    """The smallest gap [m] (`clearance_m`) of the ego standing at a pose to the obstacles' true motion from
+    `t_from_s` to `t_to_s`, when it is smallest, and whether the car stays clear (gap >= 0) there."""
+
+    x_m: float
+    y_m: float
+    psi_rad: float
+    gap_m: float
+    at_s: float
+
+    @property
+    def clear(self) -> bool:
+        return self.gap_m >= 0.0
+
+    @classmethod
+    def at(cls, x: float, y: float, psi: float, t_from_s: float, t_to_s: float,
+           obstacles: tuple[Obstacle, ...] | list[Obstacle], veh: VehicleParams) -> StandingCheck:
+        # an obstacle that never moves keeps its present gap (>= 0: the car has not hit it): only movers
+        # and the present instant are sampled
+        movers = [ob for ob in obstacles if _moves(ob, t_from_s, t_to_s)]
+        gap, when = clearance_m(x, y, psi, t_from_s, obstacles, veh), t_from_s
+        for t in np.arange(t_from_s + STANDING_STEP_S, t_to_s + 0.5 * STANDING_STEP_S, STANDING_STEP_S):
+            g = clearance_m(x, y, psi, float(t), movers, veh)
+            if g < gap:
+                gap, when = g, float(t)
+            if gap < 0.0:
+                break
+        return cls(x, y, psi, gap, when)
+
+    def holds_for(self, x: float, y: float, psi: float) -> bool:
+        """Whether this check applies to a car standing at (x, y, psi): the same pose within tolerance."""
+        return (math.hypot(x - self.x_m, y - self.y_m) <= STANDING_POSE_TOL_M
+                and abs(psi - self.psi_rad) <= 1e-3)
+
+
+def _moves(ob: Obstacle, t_from_s: float, t_to_s: float) -> bool:
+    """Whether the obstacle's shape may move between the two times (a track, or a nonzero velocity)."""
+    return bool(ob.track) or (ob.vx_mps != 0.0 or ob.vy_mps != 0.0) and ob.start_s < t_to_s
 
 
 def corridor_obstacles(x: float, y: float, psi: float, t_s: float,

@@ -192,6 +192,10 @@ def _one_line(s: dict[str, Any]) -> str:
                if s.get("fallback_steps") or s.get("unconverged_steps") else "")
             + (f"\n     largest mode shares after the reveal: {shares}" if shares else "")
             + (f"\n     invalid: {s['invalid_reason']}" if s.get("invalid_reason") else "")
+            + (f"\n     no success of the controller: {s['controller_failure']}"
+               if s.get("controller_failure") else "")
+            + (f"\n     dropped plans (a solve of a period or more) {s['dropped_plans']}"
+               if s.get("dropped_plans") else "")
             + (_optimality_line(s["optimality"]) if s.get("optimality") else ""))
 
 

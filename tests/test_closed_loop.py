@@ -166,3 +166,45 @@ def test_a_stop_in_the_way_of_an_oncoming_obstacle_does_not_end_the_run():
     assert s["end"] == "timeout" and not s["success"], s
     s = run_closed_loop(_crossing_scenario(a, dataclasses.replace(b, vx_mps=5.0)), BrakeWhenSeen()).summary
     assert s["end"] == "stopped" and s["success"], s  # B driving away: A alone blocks, the stop holds
+
+
+def test_a_stop_that_a_road_user_from_behind_runs_into_is_no_safe_stop():
+    # stopped before A, a car following in the lane at 6 m/s that never brakes: the stop ended the run as a
+    # success; now the standing car is checked against every road user's true motion up to the scenario's
+    # end, so the run goes on and the follower hits it
+    from test_own_objects import BrakeWhenSeen
+
+    from scenarios.world import Obstacle
+
+    a = Obstacle("A", 30.0, 0.0)
+    follower = Obstacle("F", -20.0, 0.0, length_m=4.5, width_m=1.8, vx_mps=6.0)
+    s = run_closed_loop(_crossing_scenario(a, follower), BrakeWhenSeen()).summary
+    assert s["end"] == "collision" and not s["success"] and s["final_speed_mps"] < 0.1, s
+    slow = dataclasses.replace(follower, vx_mps=1.0)  # reaches the car's rear after the scenario's end
+    s = run_closed_loop(_crossing_scenario(a, slow), BrakeWhenSeen()).summary
+    assert s["end"] == "stopped" and s["success"], s
+
+
+def test_a_stop_made_by_the_braking_fallback_is_no_success(monkeypatch):
+    # every step fails and the fallback brakes; obstacle A is perceived at t = 0, so the standstill that
+    # follows is "before an obstacle in the way": it used to count as a safe stop, a success
+    from mmppi.controller import MPPI
+    from scenarios.world import Obstacle
+
+    def fail(self, *args, **kwargs):
+        raise RuntimeError("evaluator broken")
+
+    monkeypatch.setattr(MPPI, "_step", fail)
+    with pytest.warns(UserWarning, match="braking fallback"):
+        s = run_closed_loop(_crossing_scenario(Obstacle("A", 30.0, 0.0)), "mppi", samples=64).summary
+    assert s["end"] == "stopped" and not s["success"] and s["fallback_steps"] > 0, s
+    assert "fallback" in s["controller_failure"]
+
+
+def test_a_run_in_which_no_plan_was_applied_is_no_success():
+    from scenarios.closed_loop import controller_failure
+
+    assert controller_failure("goal", 0, 40, 40, latency=True).startswith("no plan was applied")
+    assert controller_failure("goal", 0, 39, 40, latency=True) is None
+    assert controller_failure("goal", 3, 0, 40, latency=False) is None  # the fallback on the way: its own net
+    assert controller_failure("stopped", 0, 0, 40, latency=False) is None

@@ -93,8 +93,9 @@ def test_a_campaign_writes_summaries_and_the_table(tmp_path, caplog):
     table = (tmp_path / "results.md").read_text()
     assert "| curve | mppi | " in table
     s = rows[0]
-    # the real-time table: runs, fallback steps, unconverged steps, solve mean / worst p99 / worst max
-    assert (f"| curve | mppi | 1 | {s['fallback_steps']} | 0 | {s['solve_ms']['mean']:.1f} / "
+    # the real-time table: runs, fallback steps, unconverged steps, dropped plans, solve mean / worst p99 /
+    # worst max
+    assert (f"| curve | mppi | 1 | {s['fallback_steps']} | 0 | 0 | {s['solve_ms']['mean']:.1f} / "
             f"{s['solve_ms']['p99']:.1f} / {s['solve_ms']['max']:.1f} |") in table
     assert (tmp_path / "sweep" / "runs.parquet").exists()  # a campaign is a sweep over seeds
     assert "[1/1] curve" in caplog.text  # the progress line, through the "mmppi" logger (stderr in the CLI)
