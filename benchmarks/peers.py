@@ -289,7 +289,9 @@ def peer_rows(
         for kind in ("mmppi", "mppi"):
             # on cuda our fastest step of the same run (eager, graph, graph over the split rollout)
             variants = ("-graph-split", "-graph", "") if backend == "cuda" else ("",)
-            timed = [by_name[n] for v in variants if (n := f"{kind}-{backend}-float32{v}-step") in by_name]
+            # a row with an error (a step that fell back) has no valid time
+            timed = [by_name[n] for v in variants if (n := f"{kind}-{backend}-float32{v}-step") in by_name
+                     and not by_name[n].get("error")]
             mine = min(timed, key=lambda r: r["median_ms"], default=None)
             if mine:
                 row[f"ours_{kind}"] = mine["name"]

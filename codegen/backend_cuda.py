@@ -17,7 +17,9 @@ from codegen.build import CompileError, atomic_write, cache_dir, source_hash
 from codegen.emit import Signature
 from codegen.evaluator import MapBase, RolloutBase
 
-#: IEEE-exact float32 division and square root, denormals kept: the reference option set.
+#: IEEE-exact float32 division and square root: the reference option set. Its float32 denormals are flushed
+#: all the same: CuPy (14.2) adds -ftz=true to every NVRTC compile, so this set differs from the default
+#: only in the division and square root (the -ftz=true below is kept to say so, and for other CuPys).
 IEEE_NVRTC_OPTIONS = ("--std=c++14",)
 #: Default NVRTC options: float32 denormals flushed to zero and division / square root to within 2 ulp
 #: (float64 code is unaffected); sin/exp/log stay the accurate library versions. Measured on the vehicle

@@ -9,7 +9,8 @@ On a machine with CasADi (and gcc), ``write_bundle`` writes into a directory the
 checks cuda float64 (cost within 1e-11 relative) and float32 (99% of costs within 1e-3 relative, u/traj
 within 1e-3 of max(|ref|, 1)), fused and split (``CudaRollout(split=True)``), times cuda-float32 of both
 with CUDA events for the bundle's K and for ``--large`` samples (perturbations drawn on the device), and
-prints one JSON object.
+prints one JSON object; with ``--out FILE`` it also rewrites that file after every item, so a call cut short
+keeps what it measured. An item that raises is recorded (``errors``) and the others still run.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ import numpy as np
 
 #: Samples whose full u_used and traj are kept in the reference (the rest: cost only, to keep it small).
 KEEP = 64
-#: Targets on an H100 for the device time of one rollout call, ms.
-TARGETS_MS = {2600: 0.050, 65536: 1.0}
+#: Issue 11's target on an H100 for the device time of one rollout call at K = 2600, ms.
+TARGETS_MS = {2600: 0.1}
 
 
 def write_bundle(
@@ -60,8 +61,10 @@ def _rel(got: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(got, np.float64) - ref) / np.maximum(np.abs(ref), 1.0)
 
 
-def check(directory: str | Path, repeats: int = 100, large: int = 65536) -> dict[str, Any]:
-    """Correctness and timing of the bundle's CUDA kernels (see module docstring); returns the report."""
+def check(directory: str | Path, repeats: int = 100, large: int = 65536,
+          on_update: Any = None) -> dict[str, Any]:
+    """Correctness and timing of the bundle's CUDA kernels (see module docstring); returns the report.
+    `on_update(report)` is called after every item; an item that raises is recorded under "errors"."""
     import codegen
 
     root = Path(directory)
@@ -76,34 +79,57 @@ def check(directory: str | Path, repeats: int = 100, large: int = 65536) -> dict
         "horizon": horizon,
         "checks": {},
         "timings": [],
+        "errors": {},
     }
+
+    def attempt(key: str, fn: Any) -> None:
+        try:
+            fn()
+        except Exception as err:  # noqa: BLE001 - one failing kernel must not lose the other items
+            report["errors"][key] = f"{type(err).__name__}: {err}"
+        if on_update is not None:
+            on_update(report)
+
     for dtype, split in (("float64", False), ("float32", False), ("float64", True), ("float32", True)):
-        ev = codegen.load_rollout(root, backend="cuda", dtype=dtype, horizon=horizon, split=split)
-        cp = ev.cupy
-        out = ev.alloc(k, want_u=True, want_traj=True)
-        for a in (out.cost, out.u_used, out.traj):
-            a.fill(cp.nan)  # poisoned: every element must be written
-        res = ev(*[cp.asarray(a) for a in args], want_u=True, want_traj=True, out=out)
-        cost, used, traj = (cp.asnumpy(a) for a in (res.cost, res.u_used, res.traj))
-        rel = np.abs(cost.astype(np.float64) - data["ref_cost"]) / np.abs(data["ref_cost"])
-        u_err = _rel(used[:, :, :KEEP], data["ref_u_used"]).max()
-        x_err = _rel(traj[:, :, :KEEP], data["ref_traj"]).max()
-        entry = {"worst_cost_rel": float(rel.max()), "frac_cost_within_1e-3": float(np.mean(rel <= 1e-3)),
-                 "u_used_err": float(u_err), "traj_err": float(x_err),
-                 "all_written": bool(np.isfinite(used).all() and np.isfinite(traj).all() and
-                                     np.isfinite(cost).all())}  # fmt: skip
-        if dtype == "float64":
-            entry["ok"] = bool(entry["all_written"] and rel.max() <= 1e-11 and max(u_err, x_err) <= 1e-11)
-        else:
-            entry["ok"] = bool(entry["all_written"] and entry["frac_cost_within_1e-3"] >= 0.99
-                               and max(u_err, x_err) <= 1e-3)  # fmt: skip
-        report["checks"][f"cuda-{dtype}" + ("-split" if split else "")] = entry
+        name = f"cuda-{dtype}" + ("-split" if split else "")
+        attempt(name, lambda dtype=dtype, split=split, name=name: _check_one(
+            codegen, root, data, args, horizon, k, dtype, split, name, report))
     for split in (False, True):
-        _time_sizes(codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=horizon, split=split),
-                    args, data, horizon, k, large, repeats, report)
-    report["device"] = ev.cupy.cuda.runtime.getDeviceProperties(0)["name"].decode()
-    report["ok"] = all(c["ok"] for c in report["checks"].values())
+        attempt("timing" + ("-split" if split else ""), lambda split=split: _time_sizes(
+            codegen.load_rollout(root, backend="cuda", dtype="float32", horizon=horizon, split=split),
+            args, data, horizon, k, large, repeats, report))
+    from codegen.backend_cuda import require_cupy
+
+    attempt("device", lambda: report.update(
+        device=require_cupy().cuda.runtime.getDeviceProperties(0)["name"].decode()))
+    report["ok"] = (len(report["checks"]) == 4 and not report["errors"]
+                    and all(c["ok"] for c in report["checks"].values()))
     return report
+
+
+def _check_one(codegen: Any, root: Path, data: dict[str, Any], args: list[Any], horizon: int, k: int,
+               dtype: str, split: bool, name: str, report: dict[str, Any]) -> None:
+    """One kernel's outputs against the C float64 reference, into report["checks"][name]."""
+    ev = codegen.load_rollout(root, backend="cuda", dtype=dtype, horizon=horizon, split=split)
+    cp = ev.cupy
+    out = ev.alloc(k, want_u=True, want_traj=True)
+    for a in (out.cost, out.u_used, out.traj):
+        a.fill(cp.nan)  # poisoned: every element must be written
+    res = ev(*[cp.asarray(a) for a in args], want_u=True, want_traj=True, out=out)
+    cost, used, traj = (cp.asnumpy(a) for a in (res.cost, res.u_used, res.traj))
+    rel = np.abs(cost.astype(np.float64) - data["ref_cost"]) / np.abs(data["ref_cost"])
+    u_err = _rel(used[:, :, :KEEP], data["ref_u_used"]).max()
+    x_err = _rel(traj[:, :, :KEEP], data["ref_traj"]).max()
+    entry = {"worst_cost_rel": float(rel.max()), "frac_cost_within_1e-3": float(np.mean(rel <= 1e-3)),
+             "u_used_err": float(u_err), "traj_err": float(x_err),
+             "all_written": bool(np.isfinite(used).all() and np.isfinite(traj).all() and
+                                 np.isfinite(cost).all())}  # fmt: skip
+    if dtype == "float64":
+        entry["ok"] = bool(entry["all_written"] and rel.max() <= 1e-11 and max(u_err, x_err) <= 1e-11)
+    else:
+        entry["ok"] = bool(entry["all_written"] and entry["frac_cost_within_1e-3"] >= 0.99
+                           and max(u_err, x_err) <= 1e-3)  # fmt: skip
+    report["checks"][name] = entry
 
 
 def _time_sizes(ev: Any, args: list[Any], data: dict[str, Any], horizon: int, k: int, large: int,
@@ -135,8 +161,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spec", required=True, help="bundle directory written by write_bundle")
     parser.add_argument("--repeats", type=int, default=100)
     parser.add_argument("--large", type=int, default=65536, help="second sample count to time")
+    parser.add_argument("--out", type=Path, help="also write the report here after every item")
     opts = parser.parse_args(argv)
-    report = check(opts.spec, opts.repeats, opts.large)
+
+    def save(report: dict[str, Any]) -> None:
+        tmp = opts.out.with_suffix(opts.out.suffix + ".tmp")
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(opts.out)
+
+    report = check(opts.spec, opts.repeats, opts.large, save if opts.out else None)
     print(json.dumps(report, indent=2))
     return 0 if report["ok"] else 1
 

@@ -22,6 +22,7 @@ import os
 import platform
 import subprocess
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -92,10 +93,15 @@ def rollout_bench(samples: int = 2600, horizon: int = 50, names: list[str] | Non
 
     if names is None:
         names = [n for n in ALL if not n.startswith("cuda-") or gpu_name()]
-    results = bench_rollout(samples=samples, names=names, repeats=repeats, **_rollout_inputs(horizon))
-    base = next((r["median_ms"] for r in results if r["name"] == "c-float32"), None)
+    return _relative_to_c(bench_rollout(samples=samples, names=names, repeats=repeats,
+                                        **_rollout_inputs(horizon)))
+
+
+def _relative_to_c(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rollout rows, each timed row with its ratio to the c-float32 row's median (where there is one)."""
+    base = next((r["median_ms"] for r in results if r["name"] == "c-float32" and "median_ms" in r), None)
     for r in results:
-        if base and r["name"] != "c-float32":
+        if base and "median_ms" in r and r["name"] != "c-float32":
             r["slower_than_c_float32"] = r["median_ms"] / base
     return results
 
@@ -119,23 +125,30 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
     x[State.VX] = BENCH_SPEED_MPS
     obstacles = np.array(BENCH_OBSTACLES)
     parts: dict[str, list[float]] = {}
-    times = []
-    for i in range(warmup + repeats):
-        t0 = time.perf_counter()
-        plan = ctl.step(x, obstacles)
-        dt = time.perf_counter() - t0
-        if i >= warmup:
-            times.append(dt * 1e3)
-            for key, value in plan.timings_ms.items():
-                parts.setdefault(key, []).append(value)
+    times, fallbacks = [], 0
+    with warnings.catch_warnings(record=True) as caught:  # a failing step falls back, with a warning
+        warnings.simplefilter("always")
+        for i in range(warmup + repeats):
+            t0 = time.perf_counter()
+            plan = ctl.step(x, obstacles)
+            dt = time.perf_counter() - t0
+            fallbacks += plan.fallback
+            if i >= warmup:
+                times.append(dt * 1e3)
+                for key, value in plan.timings_ms.items():
+                    parts.setdefault(key, []).append(value)
     active = sum(m.active for m in plan.modes)
     suffix = (("-fastmath" if settings.cuda_fast_math else "") + ("-graph" if settings.cuda_graph else "")
               + ("-split" if settings.cuda_rollout == "split" else ""))
     name = f"{kind}-{backend}-{ctl.settings.dtype}{suffix}-step"
-    return {"name": name, "samples": samples, "horizon": horizon,
-            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
-            "repeats": repeats, "active_modes": active,
-            "parts_median_ms": {k: float(np.median(v)) for k, v in parts.items()}}
+    row = {"name": name, "samples": samples, "horizon": horizon,
+           "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
+           "repeats": repeats, "active_modes": active, "fallback_steps": fallbacks,
+           "parts_median_ms": {k: float(np.median(v)) for k, v in parts.items()}}
+    if fallbacks:  # the times are those of the braking fallback, not of the step: no valid row
+        row["error"] = (f"{fallbacks} of {warmup + repeats} steps fell back: "
+                        + "; ".join(sorted({str(w.message) for w in caught})))
+    return row
 
 
 #: the NLP solver variants `nlp_bench` times: (name, NLPSettings fields)
@@ -195,9 +208,26 @@ def nlp_bench(horizon: int = 50, repeats: int = 10) -> list[dict[str, Any]]:
 BENCH_KINDS = ("all", "sampling", "rollout", "mmppi", "mppi", "nlp")
 
 
+def _guarded(name: str, fn: Any, on_row: Any) -> list[dict[str, Any]]:
+    """`fn()`'s rows, or one row {"name", "error"} if it raised (the other rows still run); each row is
+    passed to `on_row` as it is done."""
+    try:
+        rows = fn()
+    except Exception as err:  # noqa: BLE001 - one failing row must not lose the others
+        log.warning(f"bench {name}: {type(err).__name__}: {err}")
+        rows = [{"name": name, "error": f"{type(err).__name__}: {err}"}]
+    for row in rows:
+        if on_row is not None:
+            on_row(row)
+    return rows
+
+
 def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int = 2600, horizon: int = 50,
-              repeats: int = 30, verbose: bool = True, fast_math: bool = False) -> dict[str, Any]:
-    """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}."""
+              repeats: int = 30, verbose: bool = True, fast_math: bool = False,
+              on_row: Any = None) -> dict[str, Any]:
+    """Everything `mmppi bench` measures, as one JSON-serialisable object {"machine", "results"}. A row
+    that raises, or a control step that fell back, is a row with an "error" (the others still run);
+    `on_row(row)` is called as each row is done."""
     backends = backends or (["c", "cuda"] if gpu_name() else ["c"])
     if "cuda" in backends:
         from codegen.backend_cuda import require_cupy
@@ -210,10 +240,15 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
         names = ["c-float32", "c-float64", "casadi-map-serial", "casadi-map-thread", "casadi-codegen-c"]
         if "cuda" in backends:
             names += ["cuda-float32", "cuda-float32-split"]
-        names = [n for n in names if n.split("-")[0] in backends or n.startswith("casadi")]
+        # the CasADi rows are the CPU reference of the c rows: with them only
+        names = [n for n in names
+                 if n.split("-")[0] in backends or n.startswith("casadi") and "c" in backends]
         if verbose:
             log.info(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...")
-        results += rollout_bench(samples, horizon, names, max(repeats, 20))
+        for name in names:
+            results += _guarded(name, lambda name=name: rollout_bench(samples, horizon, [name],
+                                                                      max(repeats, 20)), on_row)
+        _relative_to_c(results)
     for ctl in ("mmppi", "mppi"):
         if kind in ("all", "sampling", ctl):
             for backend in backends:
@@ -224,12 +259,14 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                 # cuda: the eager launches, the captured graph, and the graph over the split rollout
                 for graph, split in ((False, False), (True, False), (True, True)) if backend == "cuda" \
                         else ((False, False),):
-                    results.append(controller_bench(ctl, backend, samples, horizon, repeats,
-                                                    fast_math=fast_math, graph=graph, split=split))
+                    name = f"{ctl}-{backend}" + ("-graph" if graph else "") + ("-split" if split else "")
+                    results += _guarded(name, lambda ctl=ctl, backend=backend, graph=graph, split=split: [
+                        controller_bench(ctl, backend, samples, horizon, repeats, fast_math=fast_math,
+                                         graph=graph, split=split)], on_row)
     if kind in ("all", "nlp"):
         if verbose:
             log.info("NLP solves (ipopt with generated / CasADi derivatives, sqp-rti), cold and warm ...")
-        results += nlp_bench(horizon, max(3, repeats // 3))
+        results += _guarded("nlp", lambda: nlp_bench(horizon, max(3, repeats // 3)), on_row)
     report = {"machine": machine_info(), "results": results}
     if verbose:
         print(format_table(report))
@@ -242,11 +279,14 @@ def format_table(report: dict[str, Any]) -> str:
     lines = [f"machine: {m.get('cpu')} ({m.get('cores')} cores){gpu}",
              f"{'name':28s} {'K':>6s} {'T':>4s} {'median ms':>10s} {'p99 ms':>9s}  notes"]
     for r in report["results"]:
-        note = ""
+        if "median_ms" not in r:
+            lines.append(f"{r['name']:28s} error: {r['error']}")
+            continue
+        note = f"INVALID: {r['error']}; " if r.get("error") else ""
         if "slower_than_c_float32" in r:
-            note = f"{r['slower_than_c_float32']:.1f}x c-float32"
+            note += f"{r['slower_than_c_float32']:.1f}x c-float32"
         if "parts_median_ms" in r:
-            note = ", ".join(f"{k} {v:.2f}" for k, v in r["parts_median_ms"].items() if k != "total")
+            note += ", ".join(f"{k} {v:.2f}" for k, v in r["parts_median_ms"].items() if k != "total")
         if "iterations" in r:
             note = f"{r['iterations']:.0f} iterations, {r['ms_per_iteration']:.2f} ms each"
             if "function_evaluations_ms" in r:

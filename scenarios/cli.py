@@ -492,15 +492,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from benchmarks.peers import require_peers
 
         require_peers()  # before the minutes of our own rows
+    def append(row: dict[str, Any]) -> None:
+        with open(args.jsonl, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    on_row = append if args.jsonl else None
     report = run_bench(kind=args.controller, backends=args.backend, samples=args.samples,
                        horizon=args.horizon, repeats=args.repeats, verbose=not args.json and not args.peers,
-                       fast_math=args.fast_math)
+                       fast_math=args.fast_math, on_row=on_row)
     if args.peers:
         from benchmarks.peers import peer_rows
         from mmppi.bench import format_table
 
-        report["results"] += peer_rows(report["results"], args.samples, args.horizon,
-                                       max(3, args.repeats // 3), verbose=not args.json)
+        peers = peer_rows(report["results"], args.samples, args.horizon, max(3, args.repeats // 3),
+                          verbose=not args.json)
+        for row in peers if on_row else ():
+            on_row(row)
+        report["results"] += peers
         if not args.json:
             print(format_table(report))
     if args.json:
@@ -743,6 +751,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also time pytorch_mppi on the same model and cost (CPU, and GPU if torch sees one) "
                         "and print our speed-up over it; needs pip install 'mmppi[peers]'")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--jsonl", help="also append each row to this file as one JSON line when it is done "
+                                   "(a run cut short keeps its rows)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

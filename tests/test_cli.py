@@ -71,6 +71,25 @@ def test_bench_controller_step_json(capsys):
     assert report["results"][0]["name"].startswith("mmppi-c") and report["results"][0]["median_ms"] > 0
 
 
+def test_a_bench_step_that_falls_back_is_an_error_row_and_the_rows_stream(capsys, tmp_path, monkeypatch):
+    # a step that raised fell back to braking and was timed as a fast, valid step
+    from mmppi.controller import MultiModalMPPI
+
+    def fail(self, *args, **kwargs):
+        raise RuntimeError("kernel broken")
+
+    monkeypatch.setattr(MultiModalMPPI, "_step", fail)
+    rows = tmp_path / "rows.jsonl"
+    assert main(["bench", "--controller", "sampling", "--backend", "c", "--samples", "256", "--repeats", "3",
+                 "--json", "--jsonl", str(rows)]) == 0
+    report = {r["name"]: r for r in json.loads(capsys.readouterr().out)["results"]}
+    assert "kernel broken" in report["mmppi-c-float32-step"]["error"]
+    assert report["mmppi-c-float32-step"]["fallback_steps"] == 8
+    assert "error" not in report["mppi-c-float32-step"] and "error" not in report["c-float32"]
+    streamed = [json.loads(line)["name"] for line in rows.read_text().splitlines()]
+    assert streamed[:2] == ["c-float32", "c-float64"] and "mppi-c-float32-step" in streamed
+
+
 def test_every_flag_has_a_help_text_and_controller_flags_have_both_spellings():
     import argparse
 

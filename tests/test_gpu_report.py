@@ -37,3 +37,25 @@ def test_the_report_names_the_card_and_marks_each_target(tmp_path):
     assert f"| full MMPPI step, K = 65536, median | {best} | 1.200 ms | 1.5 ms | yes |" in out
     assert "| rollout, K = 2600, default precision | cuda-float32-split | 0.090 ms | 0.1 ms | yes |" in out
     assert f"| ratio to pytorch_mppi-cuda, mmppi | {best} | 40x | >= 20x | yes |" in out
+
+
+def test_a_step_that_fell_back_is_never_timed_against_a_target(tmp_path):
+    # a graph step that raised inside its capture falls back to braking at every step: fast, and wrong
+    import tarfile
+
+    (tmp_path / "gpu.txt").write_text("name\nNVIDIA H100 80GB HBM3\n")
+    broken = {**_step("mmppi-cuda-float32-graph-step", 0.05, 0.06), "active_modes": 0,
+              "error": "55 of 55 steps fell back: mmppi step failed"}
+    rows = [_step("mmppi-cuda-float32-step", 2.9, 3.5), broken]
+    packed = tmp_path / "pack"
+    packed.mkdir()
+    (packed / "bench.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))  # streamed rows
+    with tarfile.open(tmp_path / "quick.tgz", "w:gz") as tar:
+        tar.add(packed / "bench.jsonl", arcname="bench.jsonl")
+    tool = str(ROOT / "tools" / "gpu_report.py")
+    out = subprocess.run([sys.executable, tool, str(tmp_path), "--commit", "abc1234"], capture_output=True,
+                         text=True, check=True).stdout
+    eager = "mmppi-cuda-float32-step"
+    assert f"| full MMPPI step, K = 2600, median | {eager} | 2.900 ms | 0.25 ms | **no** |" in out
+    assert "* mmppi-cuda-float32-graph-step: 55 of 55 steps fell back" in out
+    assert "Not measured (file missing or empty): gpu_check.json, bench_65536.json." in out

@@ -2,15 +2,22 @@
 
     python tools/gpu_report.py OUT_DIR --commit SHA > section.md
 
-Reads gpu.txt, gpu_check.json, gpu_variants.jsonl, bench.json and bench_65536.json (each optional) and
-prints Markdown: the kernel checks against the C float64 reference, the rollout timings, the NVRTC option
-sets, the control steps, the peers, and the issue's GPU targets with met / not met.
+Reads gpu.txt, gpu_check.json, gpu_variants.jsonl, bench.json (or the rows `mmppi bench --jsonl` streamed
+to bench.jsonl) and bench_65536.json (each optional; from OUT_DIR, or from the *.tgz archives in it: the
+device returns at most 8 files, so tools/gpu_check.sh's folder travels packed) and prints Markdown: the
+kernel checks against the C float64 reference, the rollout timings, the NVRTC option sets, the control
+steps, the peers, and the issue's GPU targets with met / not met. Rows with an error (a control step that
+fell back to braking, an MMPPI step without its four modes) are listed, never timed against a target;
+missing files are named.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import tarfile
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +30,18 @@ TARGETS = (
 STEP_VARIANTS = ("", "-graph", "-graph-split")
 
 
+def _valid(r: dict[str, Any]) -> bool:
+    """A timed row without an error; an MMPPI step only with its four modes active (a step that fell back
+    to braking is fast and wrong)."""
+    if r.get("error") or "median_ms" not in r:
+        return False
+    mmppi_step = r["name"].startswith("mmppi-") and r["name"].endswith("-step")
+    return not (mmppi_step and r.get("active_modes", 4) < 4)
+
+
 def _load(path: Path) -> Any:
+    if not path.exists() and path.suffix == ".json" and path.with_suffix(".jsonl").exists():
+        return {"results": _load(path.with_suffix(".jsonl"))}  # the rows streamed by `mmppi bench --jsonl`
     if not path.exists():
         return None
     if path.suffix == ".jsonl":
@@ -85,10 +103,26 @@ def report(out: Path, commit: str) -> str:
                 f"{v['p99_ms']:.4f} | {v['worst_cost_rel']:.2e} | {v['frac_within_1e-3']:.4f} |"
             )
         lines.append("")
-    rows = {}
+    if check and check.get("errors"):
+        lines += ["Kernel check items that raised:", ""]
+        lines += [f"* {k}: {v}" for k, v in check["errors"].items()] + [""]
+    rows, invalid = {}, []
     for rep, suffix in ((bench, ""), (large, "@65536")):
         for r in (rep or {}).get("results", []):
+            if not _valid(r):
+                invalid.append(r)
+                continue
             rows[r["name"] + (suffix if r.get("samples") == 65536 else "")] = r
+    if invalid:
+        lines += ["Rows without a valid time (not used below):", ""]
+        for r in invalid:
+            why = r.get("error") or f"{r.get('active_modes')} of 4 modes active"
+            lines.append(f"* {r['name']}: {why}")
+        lines.append("")
+    missing = [name for name, got in (("gpu_check.json", check), ("bench.json", bench),
+                                      ("bench_65536.json", large)) if not got]
+    if missing:
+        lines += [f"Not measured (file missing or empty): {', '.join(missing)}.", ""]
     if rows:
         lines += [
             "`mmppi bench --backend cuda --backend c --controller sampling --peers` (and the MMPPI step at "
@@ -142,7 +176,18 @@ def main() -> None:
     parser.add_argument("out", type=Path, help="the $OUT directory of a tools/gpu_check.sh run")
     parser.add_argument("--commit", required=True, help="the commit the run used")
     opts = parser.parse_args()
-    print(report(opts.out, opts.commit))
+    archives = sorted(opts.out.glob("*.tgz"))
+    if not archives:
+        print(report(opts.out, opts.commit))
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        for archive in archives:
+            with tarfile.open(archive) as tar:
+                tar.extractall(tmp, filter="data")
+        for f in opts.out.iterdir():  # loose files beside the archives win (the newest copies)
+            if f.is_file() and f.suffix != ".tgz":
+                shutil.copy(f, tmp)
+        print(report(Path(tmp), opts.commit))
 
 
 if __name__ == "__main__":
