@@ -94,7 +94,12 @@ def _run_campaign_locked(spec: Any, out_dir: Path, jobs: int) -> list[dict[str, 
     t0 = time.perf_counter()
     cells = spec.cells()
     cells_dir = out_dir / "sweep"
-    reused = len(set(done_cells(cells_dir)) & {c["cell_id"] for c in cells})
+    done = done_cells(cells_dir)
+    reused = len(set(done) & {c["cell_id"] for c in cells})
+    # before any run the folder shows only this campaign's reused runs (a campaign cut short must not leave
+    # another campaign's runs, or older runs in its own run folders, beside its own)
+    _only_this_campaigns_summaries(out_dir, [done[c["cell_id"]]["summary"] for c in cells
+                                             if c["cell_id"] in done], set())
     count, n_runs = [0], len(cells) - reused  # the counter and the ETA count the runs to run
     written: set[Path] = set()  # the summaries this campaign wrote as its runs finished
 

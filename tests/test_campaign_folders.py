@@ -28,6 +28,40 @@ def test_a_reused_folder_holds_only_this_campaigns_summaries(tmp_path):
     assert [_summary(out, s)["samples"] for s in (0, 1)] == [32, 32]
 
 
+@pytest.mark.slow
+def test_an_interrupted_campaign_shows_only_its_reused_runs(tmp_path, monkeypatch):
+    out = tmp_path / "c"
+    run_campaign(out, seeds=2, samples=32, **SMALL)
+
+    def interrupted(cell, spec):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "run_cell", interrupted)
+    with pytest.raises(KeyboardInterrupt):  # another K: nothing reused, cut short before its first run
+        run_campaign(out, seeds=2, samples=48, **SMALL)
+    assert not list(out.glob("*/*/seed*/summary.json"))  # the K = 32 runs were left beside it
+    with pytest.raises(KeyboardInterrupt):  # the first campaign again, with one more seed: two reused
+        run_campaign(out, seeds=3, samples=32, **SMALL)
+    assert [_summary(out, s)["samples"] for s in (0, 1)] == [32, 32]
+    assert not (out / "dlc-ttc2.0" / "mppi" / "seed2").exists()
+
+
+def test_a_failed_run_leaves_no_older_summary_in_its_folder(tmp_path, monkeypatch):
+    from scenarios import runner
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").write_text('{"success": true}')
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("CuPy missing")
+
+    monkeypatch.setattr(runner, "run_closed_loop", broken)
+    with pytest.raises(RuntimeError):
+        runner.run_one("curve", "mppi", samples=32, out_dir=out, verbose=False)
+    assert not (out / "summary.json").exists()
+
+
 def test_an_interrupted_sweep_leaves_no_old_table(tmp_path, monkeypatch):
     spec = sweep.SweepSpec(("dlc-ttc2.0",), seeds=1, controllers=("mppi",), samples=32)
     (tmp_path / "runs.csv").write_text("an older sweep's table\n")
