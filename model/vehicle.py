@@ -22,6 +22,16 @@ by the tyre saturation, but meaningless). `stable_slip_speed_floor` sets v_floor
 (margin 0.8 of the bound), at least 1 m/s: 6.8 m/s for the default car at dt = 0.05 s. Above ~2 v_floor the
 model is the plain single-track model (error < 0.1 %); below it the slip angles are under-estimated on
 purpose (a standard low-speed regularisation), which keeps a braking-to-stop prediction smooth.
+
+Low speed: the floored slip angles alone would let a car at rest with its wheels steered turn and slide (a
+front force C_f d with nothing to balance it: 111 deg of yaw in 2.5 s at d = 0.3) and over-predict the yaw
+rate below v_floor (2.25x a kinematic bicycle's at 3 m/s). So vy', r' and the lateral forces' share of vx'
+are blended, with lambda = smoothstep((vx - 1 m/s) / (v_floor - 1 m/s)), between the dynamic model above
+and a kinematic bicycle below (Kabzan et al., RA-L 2019): r and vy relax with time constant
+`KINEMATIC_RELAX_S` to r_kin = vx tan d / (l_f + l_r) and vy_kin = l_r r_kin (at rest: to 0). The relaxation
+keeps RK2 stable (dt / tau = 0.5 at dt = 0.05 s) and pulls a state that arrives at low speed with the wrong
+vy, r onto the kinematic one. The steer angle seen by the tyre is clamped to +-`TYRE_STEER_LIMIT_RAD`
+(beyond pi/2 the front force would flip sign).
 """
 
 from __future__ import annotations
@@ -75,6 +85,13 @@ SLIP_SPEED_SMOOTHING_MPS = 0.5
 RK2_STABILITY_MARGIN = 0.8
 #: Regularisation of theta' = |v| at rest [m/s].
 PATH_SPEED_EPS_MPS = 1e-3
+#: Below this speed [m/s] the model is the kinematic bicycle alone; it blends into the dynamic model
+#: up to the slip-speed floor (module docstring).
+KINEMATIC_SPEED_MPS = 1.0
+#: Time constant [s] with which vy and r relax onto the kinematic bicycle's at low speed.
+KINEMATIC_RELAX_S = 0.1
+#: The tyre's steer angle is clamped to this [rad] (the front force's formula flips sign at pi/2).
+TYRE_STEER_LIMIT_RAD = 1.4
 
 
 @dataclass(frozen=True)
@@ -107,7 +124,7 @@ def slip_speed(vx_mps: SX, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> SX:
 def tyre_state(x: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> TyreState:
     """Slip angles and axle forces at state x (vector of `NX`), slip speed floored at floor_mps."""
     vx, vy, r = x[State.VX], x[State.VY], x[State.R]
-    delta, ax = x[State.DELTA], x[State.AX]
+    delta, ax = tyre_steer_rad(x[State.DELTA]), x[State.AX]
     vxs = slip_speed(vx, floor_mps)
     slope_f, slope_r = (vy + veh.lf_m * r) / vxs, (vy - veh.lr_m * r) / vxs
     alpha_f, alpha_r = ca.atan(slope_f) - delta, ca.atan(slope_r)  # for logging; not used by the forces
@@ -121,23 +138,43 @@ def tyre_state(x: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) 
     return TyreState(alpha_f, alpha_r, fxf, fxr, fyf, fyr, loads.front_n, loads.rear_n)
 
 
+def tyre_steer_rad(delta_rad: SX) -> SX:
+    """The steer angle the tyre model sees: clamped to +-`TYRE_STEER_LIMIT_RAD`."""
+    return ca.fmin(ca.fmax(delta_rad, -TYRE_STEER_LIMIT_RAD), TYRE_STEER_LIMIT_RAD)
+
+
+def dynamic_share(vx_mps: SX, floor_mps: SX) -> SX:
+    """lambda in [0, 1]: the dynamic model's share of vy', r' (0 below `KINEMATIC_SPEED_MPS`, 1 from the
+    slip-speed floor on, at least 0.5 m/s later; a C1 smoothstep between)."""
+    width = ca.fmax(floor_mps - KINEMATIC_SPEED_MPS, 0.5)  # the floor's minimum is 1 m/s: no 0 / 0
+    s = ca.fmin(ca.fmax((vx_mps - KINEMATIC_SPEED_MPS) / width, 0.0), 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
 def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> SX:
-    """Continuous-time state derivative x' = f(x, u) (SX column of `NX`)."""
+    """Continuous-time state derivative x' = f(x, u) (SX column of `NX`): the single-track model, blended
+    into a kinematic bicycle at low speed (module docstring)."""
     psi, vx, vy, r = x[State.PSI], x[State.VX], x[State.VY], x[State.R]
-    delta = x[State.DELTA]
+    delta = tyre_steer_rad(x[State.DELTA])
     t = tyre_state(x, veh, floor_mps)
     cos_d, sin_d = ca.cos(delta), ca.sin(delta)
     front_lat = t.fx_front_n * sin_d + t.fy_front_n * cos_d
-    front_lon = t.fx_front_n * cos_d - t.fy_front_n * sin_d
     drag = veh.drag_coeff_kgpm * vx * ca.fabs(vx)
+    lam = dynamic_share(vx, floor_mps)
+    # the lateral forces' (and the yaw coupling's) part of vx', weighted with the dynamic model
+    lateral_lon = -t.fy_front_n * sin_d / veh.mass_kg + vy * r
+    r_kin = vx * sin_d / (cos_d * veh.wheelbase_m)
+    vy_kin = veh.lr_m * r_kin
     cos_p, sin_p = ca.cos(psi), ca.sin(psi)
     xdot = [None] * NX
     xdot[State.X] = vx * cos_p - vy * sin_p
     xdot[State.Y] = vx * sin_p + vy * cos_p
     xdot[State.PSI] = r
-    xdot[State.VX] = (front_lon + t.fx_rear_n - drag) / veh.mass_kg + vy * r
-    xdot[State.VY] = (front_lat + t.fy_rear_n) / veh.mass_kg - vx * r
-    xdot[State.R] = (veh.lf_m * front_lat - veh.lr_m * t.fy_rear_n) / veh.yaw_inertia_kgm2
+    xdot[State.VX] = (t.fx_front_n * cos_d + t.fx_rear_n - drag) / veh.mass_kg + lam * lateral_lon
+    xdot[State.VY] = (lam * ((front_lat + t.fy_rear_n) / veh.mass_kg - vx * r)
+                      + (1.0 - lam) * (vy_kin - vy) / KINEMATIC_RELAX_S)
+    xdot[State.R] = (lam * (veh.lf_m * front_lat - veh.lr_m * t.fy_rear_n) / veh.yaw_inertia_kgm2
+                     + (1.0 - lam) * (r_kin - r) / KINEMATIC_RELAX_S)
     xdot[State.THETA] = ca.sqrt(vx**2 + vy**2 + PATH_SPEED_EPS_MPS**2)
     xdot[State.DELTA] = u[Input.DELTA_RATE]
     xdot[State.AX] = u[Input.JERK]

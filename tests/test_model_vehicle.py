@@ -141,3 +141,30 @@ def test_fiala_from_slope_equals_the_angle_form():
     cs, fs = rng.uniform(5e4, 2e5, zs.size), rng.uniform(50, 8000, zs.size)
     got, want = np.asarray(fast(zs, ds, cs, fs)).ravel(), np.asarray(ref(zs, ds, cs, fs)).ravel()
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-6 * fs.max())
+
+
+def test_a_car_at_rest_with_steered_wheels_stays_at_rest():
+    # the floored slip angles alone gave a front force C_f d that nothing balanced at rest: the predicted car
+    # turned 111 deg in 2.5 s (d = 0.3, brakes on) and slid forever at d = 0.05
+    veh = VehicleParams()
+    for delta in (0.05, 0.3, -0.5):
+        x = _simulate(_state(delta=delta, ax=-8.0), veh, seconds=2.5, dt=0.05)[-1]
+        assert abs(x[State.PSI]) < 1e-9 and np.hypot(x[State.X], x[State.Y]) < 1e-9, (delta, x)
+    braked = _simulate(_state(vx=10.0, delta=0.05, ax=-6.0), veh, seconds=5.0, dt=0.05)
+    assert abs(braked[-1, State.VX]) < 1e-3 and abs(braked[-1, State.R]) < 1e-3  # stops turning with it
+    assert abs(braked[-1, State.PSI] - braked[-20, State.PSI]) < 1e-3
+
+
+def test_low_speed_yaw_rate_is_near_the_kinematic_bicycle():
+    veh = VehicleParams()
+    v, delta = 3.0, 0.1
+    r = _simulate(_state(vx=v, delta=delta), veh, seconds=2.0, dt=0.05)[-1, State.R]
+    kinematic = v * np.tan(delta) / veh.wheelbase_m
+    assert 0.9 * kinematic < r < 1.6 * kinematic  # the floored slip angles alone: 2.25x
+
+
+def test_the_front_force_does_not_flip_beyond_a_right_angle_of_steer():
+    veh = VehicleParams()
+    f = dynamics_function(veh)
+    below, above = (float(f(_state(vx=5.0, delta=d), [0.0, 0.0])[State.VX]) for d in (1.5, 1.7))
+    assert below < 0 and above < 0 and abs(above - below) < 1e-9  # was -5.6 then +5.3 m/s^2 at pi/2
