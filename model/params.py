@@ -180,7 +180,7 @@ class Limits(_Params):
     min_accel_mps2: float = -9.0  # full braking on dry asphalt (~0.92 g); low mu is the friction term's job
     max_jerk_mps3: float = 25.0  # brake pressure build-up ~0.35 s to full braking (ESP-class actuator)
     max_sideslip_rad: float = 0.14  # ~8 deg: beyond it a road car's yaw stability degrades quickly
-    max_yaw_rate_radps: float = 1.0  # absolute cap; the cost also caps |r| at mu g / vx (steady-state limit)
+    max_yaw_rate_radps: float = 1.0  # absolute cap; the cost also caps |r| at mu g / vx_s (steady-state limit, vx_s the floored slip speed)
     min_speed_mps: float = 1.0  # below: the 'stop / low speed' penalty of the paper's cost
     friction_safety: float = 0.95  # axle |Fx| may use 95 % of mu Fz (the paper's safety factor)
     # obstacle penalty active when the circle gap is below this. The circles already over-cover the body
@@ -223,11 +223,11 @@ class CostWeights(_Params):
     steer_limit: float = 500.0  # indicator |delta| > max
     accel_limit: float = 500.0  # indicator ax outside [min, max]
     sideslip_limit: float = 500.0  # indicator |beta| > max
-    yaw_rate_limit: float = 500.0  # indicator |r| > min(max, mu g / vx)
+    yaw_rate_limit: float = 500.0  # indicator |r| > min(max, mu g / vx_s)
     friction_limit: float = 500.0  # indicator axle |Fx| > safety mu Fz (per axle, summed)
     low_speed: float = 200.0  # indicator vx < min speed
     obstacle: float = 2000.0  # (gap - D_safe)^2 inside the safety distance, per ego circle and obstacle
-    # (gap - D_safe)^2 inside the safety distance, per ego circle and edge; as heavy as the obstacle term
+    # (gap - D_safe)^2 inside the safety distance, per body corner and edge; as heavy as the obstacle term
     # (leaving the road is as bad as a collision; 500 let 2 of 28 runs clip an edge in a swerve)
     road_edge: float = 2000.0
 

@@ -17,7 +17,7 @@ Everything here is written once, symbolically, and every controller backend eval
   evaluated as -F_y,max sign(a) w (3 - 3w + w^2) with w = min(C |tan a| / 3F, 1) (same function, no
   branch, accurate in float32).
   The square root's argument goes through a smooth max with 0, so |F_x| >= mu F_z gives a lateral force
-  of about 1 % of mu F_z, finite and differentiable, never NaN.
+  of about 0.7 % of mu F_z, finite and differentiable, never NaN.
 """
 
 from __future__ import annotations
