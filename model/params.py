@@ -180,7 +180,7 @@ class Limits(_Params):
     min_accel_mps2: float = -9.0  # full braking on dry asphalt (~0.92 g); low mu is the friction term's job
     max_jerk_mps3: float = 25.0  # brake pressure build-up ~0.35 s to full braking (ESP-class actuator)
     max_sideslip_rad: float = 0.14  # ~8 deg: beyond it a road car's yaw stability degrades quickly
-    max_yaw_rate_radps: float = 1.0  # absolute cap; the cost also caps |r| at mu g / vx_s (steady-state limit, vx_s the floored slip speed)
+    max_yaw_rate_radps: float = 1.0  # absolute cap; the cost also caps |r| at mu g / vx_s (vx_s: floored)
     min_speed_mps: float = 1.0  # below: the 'stop / low speed' penalty of the paper's cost
     friction_safety: float = 0.95  # axle |Fx| may use 95 % of mu Fz (the paper's safety factor)
     # obstacle penalty active when the circle gap is below this. The circles already over-cover the body
