@@ -104,6 +104,8 @@ def check(directory: str | Path, repeats: int = 100, large: int = 65536,
         device=require_cupy().cuda.runtime.getDeviceProperties(0)["name"].decode()))
     report["ok"] = (len(report["checks"]) == 4 and not report["errors"]
                     and all(c["ok"] for c in report["checks"].values()))
+    if on_update is not None:
+        on_update(report)  # the saved file says it is complete ("ok" is written last)
     return report
 
 

@@ -148,6 +148,11 @@ def controller_bench(kind: str, backend: str = "c", samples: int = 2600, horizon
     if fallbacks:  # the times are those of the braking fallback, not of the step: no valid row
         row["error"] = (f"{fallbacks} of {warmup + repeats} steps fell back: "
                         + "; ".join(sorted({str(w.message) for w in caught})))
+    else:
+        for w in caught:  # the warnings of steps that did not fall back, passed on
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if kind == "mmppi" and active < len(plan.modes):  # the bench state has every mode active
+            row["error"] = f"{active} of {len(plan.modes)} modes active: not the step this row times"
     return row
 
 

@@ -10,15 +10,17 @@ with p_rel, v_rel its position and velocity relative to the ego,
 
 An encounter starts when an approaching obstacle (TCPA > 0) has TCPA below the threshold (2 s, the
 paper's rule; `dcpa_gate` optionally also asks for a DCPA small enough for a collision); once the ego has
-stopped (speed below 0.1 m/s for 0.5 s) only an obstacle that itself moves (faster than 0.1 m/s) starts
-one. It then *latches*: braking raises the TCPA (the closing speed falls), so the modes stay active after
-the TCPA rises above the threshold until the encounter is over:
+stopped (speed below 0.1 m/s for 0.5 s) only an obstacle that itself moves (faster than 0.1 m/s) and is on
+a collision course with the standing car starts one (a car passing beside it does not). It then
+*latches*: braking raises the TCPA (the closing speed falls), so the modes stay active after the TCPA
+rises above the threshold until the encounter is over:
 
 * no obstacle approaches any more (each was passed), or
-* obstacles approach but none is on a collision course (approaching with a DCPA below the collision
-  distance, or ahead at standstill relative to the ego) for `MISS_HOLD_S` in a row -- the ego's course now
-  misses them; the hold keeps one step's heading (DCPA swings by metres with the heading at 20-30 m) from
-  ending an encounter that braking, having raised the TCPA above 2 s, could not start again -- or
+* an obstacle that was on a collision course (approaching with a DCPA below the collision distance, or
+  ahead at standstill relative to the ego) still approaches, but none has been on a collision course for
+  `MISS_HOLD_S` in a row -- the ego's course now misses it; the hold keeps one step's heading (DCPA swings
+  by metres with the heading at 20-30 m) from ending an encounter that braking, having raised the TCPA
+  above 2 s, could not start again; other obstacles that merely lie ahead do not hold it -- or
 * the ego has stopped.
 
 All sequences are (T, nu) arrays of [steer rate, jerk], within the rate limits, and start from the current
@@ -28,7 +30,7 @@ steer angle and acceleration of the state.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
@@ -45,6 +47,9 @@ STOP_SPEED_MPS, STOP_HOLD_S = 0.1, 0.5
 REST_SPEED_MPS = 1e-3
 #: An encounter whose obstacles still approach ends only after none was on a collision course this long [s].
 MISS_HOLD_S = 0.5
+#: An obstacle row within this [m] of where a row on course at the last on-course step is now (moved at its
+#: velocity) is that obstacle (the rows carry no identity)
+HOLD_MATCH_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -161,9 +166,22 @@ class ModeActivation:
     latched: bool = False
     slow_steps: int = 0
     miss_steps: int = 0
+    #: (n, 4) [x, y, vx, vy] of the rows on a collision course at the last step with one
+    on_course_rows: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
     def reset(self) -> None:
         self.latched, self.slow_steps, self.miss_steps = False, 0, 0
+        self.on_course_rows = np.zeros((0, 4))
+
+    def _held_still_approaching(self, obs: np.ndarray, tcpa: np.ndarray) -> bool:
+        """Whether a row that was on course at the last on-course step (moved on at its velocity since)
+        still approaches."""
+        if not len(self.on_course_rows):
+            return False
+        then = self.on_course_rows
+        now_xy = then[:, 0:2] + then[:, 2:4] * self.miss_steps * self.dt_s
+        gaps = np.linalg.norm(obs[:, None, 0:2] - now_xy[None, :, :], axis=2)  # (rows now, rows then)
+        return bool(((gaps <= HOLD_MATCH_M).any(axis=1) & (tcpa > 0)).any())
 
     def update(self, x: np.ndarray, obstacles: np.ndarray, veh: VehicleParams,
                lim: Limits) -> Encounter | None:
@@ -175,17 +193,21 @@ class ModeActivation:
             self.latched = False
             return None
         assessed = _assess(x, obs, veh, lim)
-        # at a standstill only an obstacle that moves itself can start an encounter (a static one only
-        # approaches a creeping ego, whose stop ended the last encounter)
-        movers = np.hypot(obs[:, 2], obs[:, 3]) > STOP_SPEED_MPS if stopped else None
+        # at a standstill only an obstacle that moves itself, on a collision course with the standing car,
+        # can start an encounter (a static one only approaches a creeping ego, whose stop ended the last)
+        movers = (np.hypot(obs[:, 2], obs[:, 3]) > STOP_SPEED_MPS) & assessed[2] if stopped else None
         enc = most_critical(x, obs, veh, lim, self.tcpa_threshold_s, self.dcpa_gate, assessed, movers)
-        on_course, approaching = bool(assessed[2].any()), bool((assessed[0] > 0).any())
-        self.miss_steps = 0 if on_course else self.miss_steps + 1
+        on_course = bool(assessed[2].any())
+        if on_course:
+            self.miss_steps, self.on_course_rows = 0, obs[assessed[2], 0:4].copy()
+        else:
+            self.miss_steps += 1
         if enc.critical:
             self.latched = True
             return enc
-        missed_long = self.miss_steps * self.dt_s >= MISS_HOLD_S - 1e-9
-        if self.latched and not stopped and (on_course or (approaching and not missed_long)):
+        holding = (self.miss_steps * self.dt_s < MISS_HOLD_S - 1e-9
+                   and self._held_still_approaching(obs, assessed[0]))
+        if self.latched and not stopped and (on_course or holding):
             return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, True, "latched")
         self.latched = False
         return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, False)

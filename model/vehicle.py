@@ -28,10 +28,10 @@ front force C_f d with nothing to balance it: 111 deg of yaw in 2.5 s at d = 0.3
 rate below v_floor (2.25x a kinematic bicycle's at 3 m/s). So vy', r' and the lateral forces' share of vx'
 are blended, with lambda = smoothstep((vx - 1 m/s) / (v_floor - 1 m/s)), between the dynamic model above
 and a kinematic bicycle below (Kabzan et al., RA-L 2019): r and vy relax with time constant
-`KINEMATIC_RELAX_S` to r_kin = vx tan d / (l_f + l_r) and vy_kin = l_r r_kin (at rest: to 0). The relaxation
-keeps RK2 stable (dt / tau = 0.5 at dt = 0.05 s) and pulls a state that arrives at low speed with the wrong
-vy, r onto the kinematic one. The steer angle seen by the tyre is clamped to +-`TYRE_STEER_LIMIT_RAD`
-(beyond pi/2 the front force would flip sign).
+`KINEMATIC_RELAX_S` (at least dt) to r_kin = vx tan d / (l_f + l_r) and vy_kin = l_r r_kin (at rest:
+to 0). The relaxation keeps RK2 stable (dt / tau = 0.5 at dt = 0.05 s) and pulls a state that arrives at
+low speed with the wrong vy, r onto the kinematic one. The steer angle seen by the tyre is clamped to
++-`TYRE_STEER_LIMIT_RAD` (beyond pi/2 the front force would flip sign).
 """
 
 from __future__ import annotations
@@ -151,9 +151,10 @@ def dynamic_share(vx_mps: SX, floor_mps: SX) -> SX:
     return s * s * (3.0 - 2.0 * s)
 
 
-def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS) -> SX:
+def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_MPS,
+             relax_s: SX = KINEMATIC_RELAX_S) -> SX:
     """Continuous-time state derivative x' = f(x, u) (SX column of `NX`): the single-track model, blended
-    into a kinematic bicycle at low speed (module docstring)."""
+    into a kinematic bicycle at low speed (module docstring; vy, r relax onto it with `relax_s`)."""
     psi, vx, vy, r = x[State.PSI], x[State.VX], x[State.VY], x[State.R]
     delta = tyre_steer_rad(x[State.DELTA])
     t = tyre_state(x, veh, floor_mps)
@@ -172,9 +173,9 @@ def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_
     xdot[State.PSI] = r
     xdot[State.VX] = (t.fx_front_n * cos_d + t.fx_rear_n - drag) / veh.mass_kg + lam * lateral_lon
     xdot[State.VY] = (lam * ((front_lat + t.fy_rear_n) / veh.mass_kg - vx * r)
-                      + (1.0 - lam) * (vy_kin - vy) / KINEMATIC_RELAX_S)
+                      + (1.0 - lam) * (vy_kin - vy) / relax_s)
     xdot[State.R] = (lam * (veh.lf_m * front_lat - veh.lr_m * t.fy_rear_n) / veh.yaw_inertia_kgm2
-                     + (1.0 - lam) * (r_kin - r) / KINEMATIC_RELAX_S)
+                     + (1.0 - lam) * (r_kin - r) / relax_s)
     xdot[State.THETA] = ca.sqrt(vx**2 + vy**2 + PATH_SPEED_EPS_MPS**2)
     xdot[State.DELTA] = u[Input.DELTA_RATE]
     xdot[State.AX] = u[Input.JERK]
@@ -184,10 +185,11 @@ def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_
 def rk2_step(x: SX, u: SX, dt_s: SX, veh: VehicleParams) -> SX:
     """One explicit-midpoint (RK2) step of length dt_s with the input held: x + dt f(x + dt/2 f(x, u), u).
 
-    The slip-speed floor is `stable_slip_speed_floor(veh, dt_s)` (see the module docstring)."""
-    floor = stable_slip_speed_floor(veh, dt_s)
-    k1 = dynamics(x, u, veh, floor)
-    k2 = dynamics(x + 0.5 * dt_s * k1, u, veh, floor)
+    The slip-speed floor is `stable_slip_speed_floor(veh, dt_s)` (see the module docstring), and the
+    kinematic relaxation's time constant at least dt_s (RK2 on -x / tau is stable for dt / tau <= 2)."""
+    floor, relax = stable_slip_speed_floor(veh, dt_s), ca.fmax(KINEMATIC_RELAX_S, dt_s)
+    k1 = dynamics(x, u, veh, floor, relax)
+    k2 = dynamics(x + 0.5 * dt_s * k1, u, veh, floor, relax)
     return x + dt_s * k2
 
 

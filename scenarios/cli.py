@@ -496,6 +496,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         with open(args.jsonl, "a") as f:
             f.write(json.dumps(row) + "\n")
 
+    if args.jsonl:
+        open(args.jsonl, "w").close()  # this run's rows only
     on_row = append if args.jsonl else None
     report = run_bench(kind=args.controller, backends=args.backend, samples=args.samples,
                        horizon=args.horizon, repeats=args.repeats, verbose=not args.json and not args.peers,

@@ -239,7 +239,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
         return [ob for ob in world.obstacles
                 if perception.seen_at_s.get(ob.name, math.inf) + faults.reveal_delay_s <= t_s + 1e-9]
 
-    reveal_step, solve_ms, invalid, dropped = None, [], "", 0
+    reveal_step, solve_ms, invalid = None, [], ""
+    dropped, dropped_run, longest_dropped_run = 0, 0, 0  # plans dropped (--latency): all, in a row, most
     standing: StandingCheck | None = None  # the last confirmed stop's look at the road users' motion
     end_reason = "timeout"
     wall0 = time.perf_counter()
@@ -292,7 +293,9 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
         # with latency a solve of a whole period or more is dropped (delay = the period: never applied); the
         # actuators keep following the previous plan, and the next step plans afresh (docs/closed_loop.md)
         delay = min(int(round(solve)), steps_per_ctrl) if latency else 0
-        dropped += delay == steps_per_ctrl
+        dropped_now = delay == steps_per_ctrl
+        dropped, dropped_run = dropped + dropped_now, dropped_run + 1 if dropped_now else 0
+        longest_dropped_run = max(longest_dropped_run, dropped_run)
         for j in range(steps_per_ctrl):
             if j == delay:
                 act.apply(t, plan.u_applied, plan.u_plan, x_est[State.DELTA], x_est[State.AX])
@@ -373,7 +376,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
 
     trace = {name: np.array([r[i] for r in rows]) for i, name in enumerate(TRACE_FIELDS)}
     outcome = {"collision": collision, "off_road": off_road, "end": end_reason, "min_clear": min_clear,
-               "invalid": invalid, "reveal_step": reveal_step, "dropped": dropped}
+               "invalid": invalid, "reveal_step": reveal_step, "dropped": dropped,
+               "dropped_run": longest_dropped_run}
     summary = _summary(world, controller, backend, seed, samples, ctl, sim, trace, selected, solve_ms,
                        outcome, events, plant, latency, time.perf_counter() - wall0)
     summary["faults"], summary["actuation"] = faults.active, actuation
@@ -389,19 +393,23 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
                      events)
 
 
-def controller_failure(end: str, fallback_steps: int, dropped_plans: int, steps: int,
-                       latency: bool) -> str | None:
+def controller_failure(end: str, fallback_steps: int, dropped_plans: int, steps: int, latency: bool,
+                       longest_dropped_run: int = 0, horizon_steps: int = 0) -> str | None:
     """Why a run that ended in the goal or a stop is still no success of its controller, or None.
 
-    A stop that the braking fallback may have made is not the controller's (a controller that fails at
-    every step brakes to a standstill; an obstacle in the way from the start made that a "safe stop"); the
-    fallback still counts as the controller's own safety net on the way to the goal. A run in which no
-    plan of the controller was applied (`--latency`, every solve a period or longer) was not controlled.
+    A stop after a fallback step may be the fallback's (MPPI brakes; a controller that fails at every step
+    brakes to a standstill, and an obstacle in the way from the start made that a "safe stop"); on the way
+    to the goal the fallback counts as the controller's own safety net. With `--latency` a run in which no
+    plan was applied, or in which the car drove on one plan for its whole horizon or longer (that many
+    solves in a row a period or longer), was not controlled.
     """
     if end == "stopped" and fallback_steps:
-        return f"stopped after {fallback_steps} braking fallback step(s): the stop may be the fallback's"
+        return f"stopped after {fallback_steps} fallback step(s): the stop may be the fallback's"
     if latency and steps and dropped_plans == steps:
         return f"no plan was applied: all {steps} solves took a whole control period or longer"
+    if latency and horizon_steps and longest_dropped_run >= horizon_steps:
+        return (f"{longest_dropped_run} plans in a row were dropped (solves of a period or longer): the car "
+                f"drove on one plan for its whole horizon ({horizon_steps} steps) or longer")
     return None
 
 
@@ -430,7 +438,7 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
     end, collision, off_road = outcome["end"], outcome["collision"], outcome["off_road"]
     valid = not outcome["invalid"]
     failure = controller_failure(end, int(trace["fallback"].sum()), outcome["dropped"], len(solve_ms),
-                                 latency)
+                                 latency, outcome["dropped_run"], ctl.settings.horizon)
     success = valid and not collision and not off_road and end in ("goal", "stopped") and failure is None
     solve_arr = np.array(solve_ms)
     after = slice(outcome["reveal_step"] or 0, None) if outcome["reveal_step"] is not None else slice(0, 0)

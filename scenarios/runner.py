@@ -106,10 +106,10 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     `scenarios.user_files.UserFiles` of --vehicle / --settings (their task is used, the files are copied
     into `out_dir` and recorded in the summary); `overrides`: the MPPISettings fields that `settings` got
     from --settings / --setting, recorded as the summary's `settings_overrides` (sampling controllers)."""
-    scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
-    if out_dir is not None and (out_dir / "summary.json").exists():
+    if out_dir is not None:
         # a run that fails below (or is interrupted) must not leave the folder's previous summary behind
-        (out_dir / "summary.json").unlink()
+        (out_dir / "summary.json").unlink(missing_ok=True)
+    scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
     say = log.info if verbose else None
     if verbose:
         if controller == "nlp":  # a CasADi NLP: no backend, no samples

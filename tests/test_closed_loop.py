@@ -198,7 +198,7 @@ def test_a_stop_made_by_the_braking_fallback_is_no_success(monkeypatch):
     with pytest.warns(UserWarning, match="braking fallback"):
         s = run_closed_loop(_crossing_scenario(Obstacle("A", 30.0, 0.0)), "mppi", samples=64).summary
     assert s["end"] == "stopped" and not s["success"] and s["fallback_steps"] > 0, s
-    assert "fallback" in s["controller_failure"]
+    assert "fallback step" in s["controller_failure"]
 
 
 def test_a_run_in_which_no_plan_was_applied_is_no_success():
@@ -206,5 +206,36 @@ def test_a_run_in_which_no_plan_was_applied_is_no_success():
 
     assert controller_failure("goal", 0, 40, 40, latency=True).startswith("no plan was applied")
     assert controller_failure("goal", 0, 39, 40, latency=True) is None
+    # 51 of 52 plans dropped, the car on its first plan past that plan's horizon: was a success
+    assert "in a row" in controller_failure("goal", 0, 51, 52, True, longest_dropped_run=51, horizon_steps=50)
+    assert controller_failure("goal", 0, 30, 52, True, longest_dropped_run=10, horizon_steps=50) is None
     assert controller_failure("goal", 3, 0, 40, latency=False) is None  # the fallback on the way: its own net
     assert controller_failure("stopped", 0, 0, 40, latency=False) is None
+
+
+def test_a_latency_run_on_one_plan_longer_than_its_horizon_is_no_success():
+    # the first solve is quick, every later one takes a second: with --latency only the first plan is ever
+    # applied, and the car coasted to the goal on it (a success, 51 of 52 plans dropped)
+    from test_own_objects import BrakeWhenSeen
+
+    from model import ReferencePath
+
+    class SlowAfterFirst(BrakeWhenSeen):
+        calls, slow_ms = 0, 1000.0
+
+        def step(self, x, obstacles=()):
+            plan = super().step(x, obstacles)
+            self.calls += 1
+            return dataclasses.replace(plan, timings_ms={"total": 1.0 if self.calls == 1 else self.slow_ms})
+
+    class Quick(SlowAfterFirst):
+        slow_ms = 1.0
+
+    path = ReferencePath.straight(left_edge_m=1.75, right_edge_m=-1.75)
+    scenario = catalog.Scenario("coast", "", mu=1.0, speed_mps=10.0, duration_s=8.0, goal_s_m=60.0,
+                                path=path, obstacles=(), reveal="always")
+    s = run_closed_loop(scenario, SlowAfterFirst(), latency=True).summary
+    assert s["end"] == "goal" and not s["success"] and s["dropped_plans"] > 50, s
+    assert "in a row" in s["controller_failure"]
+    s = run_closed_loop(scenario, Quick(), latency=True).summary
+    assert s["success"] and s["dropped_plans"] == 0

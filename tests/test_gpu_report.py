@@ -15,8 +15,8 @@ def _step(name, median, p99, samples=2600):
 
 def test_the_report_names_the_card_and_marks_each_target(tmp_path):
     (tmp_path / "gpu.txt").write_text("name, driver_version\nNVIDIA H100 80GB HBM3, 580.1\n")
-    check = {"checks": {"cuda-float32": {"worst_cost_rel": 4.5e-6, "frac_cost_within_1e-3": 1.0,
-                                         "traj_err": 2e-5, "ok": True}},
+    ok = {"worst_cost_rel": 4.5e-6, "frac_cost_within_1e-3": 1.0, "traj_err": 2e-5, "ok": True}
+    check = {"checks": {"cuda-float32": ok, "cuda-float32-split": ok},
              "timings": [{"name": "cuda-float32", "samples": 2600, "median_ms": 0.145, "p99_ms": 0.15},
                          {"name": "cuda-float32-split", "samples": 2600, "median_ms": 0.09, "p99_ms": 0.1}]}
     (tmp_path / "gpu_check.json").write_text(json.dumps(check))
@@ -59,3 +59,18 @@ def test_a_step_that_fell_back_is_never_timed_against_a_target(tmp_path):
     assert f"| full MMPPI step, K = 2600, median | {eager} | 2.900 ms | 0.25 ms | **no** |" in out
     assert "* mmppi-cuda-float32-graph-step: 55 of 55 steps fell back" in out
     assert "Not measured (file missing or empty): gpu_check.json, bench_65536.json." in out
+
+
+def test_a_bench_cut_short_is_read_from_its_streamed_rows_and_a_failed_kernel_meets_no_target(tmp_path):
+    (tmp_path / "bench.json").write_text("")  # the shell made it; the bench was killed before printing
+    (tmp_path / "bench.jsonl").write_text(json.dumps(_step("mmppi-cuda-float32-step", 2.9, 3.5)) + "\n")
+    check = {"checks": {"cuda-float32-split": {"worst_cost_rel": 0.5, "frac_cost_within_1e-3": 0.2,
+                                               "traj_err": 1.0, "ok": False}},
+             "timings": [{"name": "cuda-float32-split", "samples": 2600, "median_ms": 0.05, "p99_ms": 0.06}],
+             "errors": {}}
+    (tmp_path / "gpu_check.json").write_text(json.dumps(check))
+    tool = str(ROOT / "tools" / "gpu_report.py")
+    out = subprocess.run([sys.executable, tool, str(tmp_path), "--commit", "abc1234"], capture_output=True,
+                         text=True, check=True).stdout
+    assert "| full MMPPI step, K = 2600, median | mmppi-cuda-float32-step | 2.900 ms |" in out
+    assert "rollout, K = 2600" not in out  # the split kernel failed its check: its time is no result

@@ -183,6 +183,16 @@ def test_one_step_off_course_does_not_end_the_encounter():
     assert not act.update(beyond, obstacle, veh, lim).critical and not act.latched
 
 
+def test_an_obstacle_merely_ahead_does_not_hold_an_encounter_past_its_obstacle():
+    veh, lim = VehicleParams(), Limits()
+    act = ModeActivation()
+    a = [40.0, 0.0, 0.0, 0.0, 1.0]
+    parked = [190.0, 9.0, 0.0, 0.0, 1.0]  # far ahead, beside the road: approaching, never on course
+    obstacles = np.array([a, parked])
+    assert act.update(ego(25.0), obstacles, veh, lim).critical
+    assert not act.update(ego(25.0, x=50.0), obstacles, veh, lim).critical  # A passed: over at once
+
+
 def test_a_stopped_ego_meets_only_moving_obstacles():
     veh, lim = VehicleParams(), Limits()
     act = ModeActivation()
@@ -193,6 +203,8 @@ def test_a_stopped_ego_meets_only_moving_obstacles():
         act.update(still, np.zeros((0, 5)), veh, lim)
     assert act.update(ego(0.05), creeping_to_wall, veh, lim).critical is False
     assert act.update(still, oncoming, veh, lim).reason == "tcpa"
+    passing = np.array([[6.0, 0.0, 0.0, 0.0, 1.0], [15.0, 8.0, -10.0, 0.0, 1.0]])  # B passes 8 m beside
+    assert act.update(still, passing, veh, lim).critical is False
 
 
 def test_tcpa_alone_activates_by_default_and_dcpa_gate_is_an_option():

@@ -163,7 +163,7 @@ def test_low_speed_yaw_rate_is_near_the_kinematic_bicycle():
     assert 0.9 * kinematic < r < 1.6 * kinematic  # the floored slip angles alone: 2.25x
 
 
-def test_the_front_force_does_not_flip_beyond_a_right_angle_of_steer():
+def test_the_tyre_sees_the_steer_angle_clamped_so_the_front_force_never_flips():
     veh = VehicleParams()
     f = dynamics_function(veh)
     below, above = (float(f(_state(vx=5.0, delta=d), [0.0, 0.0])[State.VX]) for d in (1.5, 1.7))

@@ -31,25 +31,23 @@ STEP_VARIANTS = ("", "-graph", "-graph-split")
 
 
 def _valid(r: dict[str, Any]) -> bool:
-    """A timed row without an error; an MMPPI step only with its four modes active (a step that fell back
-    to braking is fast and wrong)."""
-    if r.get("error") or "median_ms" not in r:
-        return False
-    mmppi_step = r["name"].startswith("mmppi-") and r["name"].endswith("-step")
-    return not (mmppi_step and r.get("active_modes", 4) < 4)
+    """A timed row without an error (`mmppi bench` marks a step that fell back, or an MMPPI step without
+    its four modes, with one: such a step is fast and wrong)."""
+    return not r.get("error") and "median_ms" in r
 
 
 def _load(path: Path) -> Any:
-    if not path.exists() and path.suffix == ".json" and path.with_suffix(".jsonl").exists():
-        return {"results": _load(path.with_suffix(".jsonl"))}  # the rows streamed by `mmppi bench --jsonl`
-    if not path.exists():
-        return None
+    """A JSON file's content, or None if missing or unparsable; a .json bench report cut short (empty or
+    unparsable) falls back to the rows `mmppi bench --jsonl` streamed beside it."""
     if path.suffix == ".jsonl":
+        if not path.exists():
+            return None
         return [json.loads(line) for line in path.read_text().splitlines() if line.strip().startswith("{")]
     try:
         return json.loads(path.read_text())
-    except ValueError:
-        return None
+    except (OSError, ValueError):
+        rows = _load(path.with_suffix(".jsonl"))
+        return {"results": rows} if rows else None
 
 
 def _f(x: Any, digits: int = 3) -> str:
@@ -151,7 +149,11 @@ def report(out: Path, commit: str) -> str:
             else:
                 met = "yes" if best[field] <= limit else "**no**"
                 lines.append(f"| {what} | {best['name']} | {best[field]:.3f} ms | {limit} ms | {met} |")
-        roll = [t for t in (check or {}).get("timings", []) if t["samples"] == 2600]
+        # only kernels that passed their check against the float64 reference and raised nothing
+        good = {n for n, c in (check or {}).get("checks", {}).items() if c.get("ok")}
+        errors = (check or {}).get("errors", {})
+        roll = [t for t in (check or {}).get("timings", []) if t["samples"] == 2600 and t["name"] in good
+                and ("timing-split" if t["name"].endswith("-split") else "timing") not in errors]
         if roll:
             best = min(roll, key=lambda t: t["median_ms"])
             met = "yes" if best["median_ms"] <= 0.1 else "**no**"
@@ -176,7 +178,7 @@ def main() -> None:
     parser.add_argument("out", type=Path, help="the $OUT directory of a tools/gpu_check.sh run")
     parser.add_argument("--commit", required=True, help="the commit the run used")
     opts = parser.parse_args()
-    archives = sorted(opts.out.glob("*.tgz"))
+    archives = sorted(opts.out.glob("*.tgz"), key=lambda a: a.stat().st_mtime)  # later ones win
     if not archives:
         print(report(opts.out, opts.commit))
         return

@@ -44,7 +44,7 @@ static inline __attribute__((always_inline)) float mmppi_sel_32(int c, float a, 
   return a;
 }
 
-/* step: 852 instructions, 55 work registers */
+/* step: 853 instructions, 55 work registers */
 static inline __attribute__((always_inline)) void step_step(const float* in0, const int s_in0, const float* in1, const int s_in1, const float* in2, const int s_in2, const float* in3, const int s_in3, float* out0, const int s_out0, float* out1, const int s_out1) {
   float w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19, w20, w21, w22, w23, w24, w25, w26, w27, w28, w29, w30, w31, w32, w33, w34, w35, w36, w37, w38, w39, w40, w41, w42, w43, w44, w45, w46, w47, w48, w49, w50, w51, w52, w53, w54;
   float o0_0, o0_1, o0_2, o0_3, o0_4, o0_5, o0_6, o0_7, o0_8, o1_0;
@@ -264,6 +264,7 @@ static inline __attribute__((always_inline)) void step_step(const float* in0, co
   w30 = w30 - w43;
   w30 = w50 * w30;
   w47 = 0.1f;
+  w47 = mmppi_sel_32((w47 > w1) | (w47 != w47), w47, w1);
   w30 = w30 / w47;
   w46 = w46 + w30;
   w46 = w4 * w46;
