@@ -38,8 +38,9 @@ SOLVERS = ("ipopt", "sqp-rti", "fatrop")
 #: "generated": IPOPT's derivatives from per-stage functions compiled to C (`mmppi.nlp_derivatives`);
 #: "casadi": CasADi's AD of the whole SX NLP, evaluated in its virtual machine (no compiler needed)
 DERIVATIVES = ("generated", "casadi")
-#: iterations per solve when `NLPSettings.max_iter` is None
-DEFAULT_ITERATIONS = {"ipopt": 100, "sqp-rti": 1, "fatrop": 100}
+#: iterations per solve when `NLPSettings.max_iter` is None (IPOPT: a cold solve from zero inputs before an
+#: obstacle 2 s ahead takes 105 iterations with the low-speed kinematic model, 77 before it)
+DEFAULT_ITERATIONS = {"ipopt": 200, "sqp-rti": 1, "fatrop": 100}
 #: IPOPT / FATROP return statuses that count as a solution (besides stats["success"])
 ACCEPTED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: IPOPT statuses of a solve stopped by its limits: its last iterate may still be applied (`unconverged`)
@@ -57,7 +58,7 @@ class NLPSettings(ControllerSettings):
         interior point for optimal control; penalties only, `hard_obstacles=False`,
         `derivatives="casadi"`; prints its log whatever print_level).
     derivatives: "generated" (compiled per-stage functions, cached; needs gcc) or "casadi" (see DERIVATIVES).
-    max_iter: iterations per solve; None: 100.
+    max_iter: iterations per solve; None: 200 (IPOPT), 100 (FATROP).
     max_wall_time_s, max_cpu_time_s: time limit of one solve (IPOPT's own limits; fatrop has none: a solve
         that took longer than max_wall_time_s is treated as failed); inf: none.
     mu_strategy: IPOPT's barrier update, "adaptive" (default) or "monotone" (IPOPT's own default; measured

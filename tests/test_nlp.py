@@ -60,7 +60,7 @@ def test_settings_are_validated():
         name = next(iter(bad))
         with pytest.raises(ValueError, match=f"NLPSettings.{name}"):
             NLPSettings(**bad)
-    assert NLPSettings().iterations == 100 and NLPSettings(max_iter=7).iterations == 7
+    assert NLPSettings().iterations == 200 and NLPSettings(max_iter=7).iterations == 7
 
 
 @pytest.mark.parametrize("name", PROBLEMS)
