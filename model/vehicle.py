@@ -26,8 +26,10 @@ purpose (a standard low-speed regularisation), which keeps a braking-to-stop pre
 Low speed: the floored slip angles alone would let a car at rest with its wheels steered turn and slide (a
 front force C_f d with nothing to balance it: 111 deg of yaw in 2.5 s at d = 0.3) and over-predict the yaw
 rate below v_floor (2.25x a kinematic bicycle's at 3 m/s). So vy', r' and the lateral forces' share of vx'
-are blended, with lambda = smoothstep((vx - 1 m/s) / (v_floor - 1 m/s)), between the dynamic model above
-and a kinematic bicycle below (Kabzan et al., RA-L 2019): r and vy relax with time constant
+are blended, with lambda = smoothstep((|v| - 1 m/s) / (v_floor - 1 m/s)) of the speed |v| (a car sliding
+sideways is dynamic), between the dynamic model above and a kinematic bicycle below (Kabzan et al., RA-L
+2019): r and vy relax, their accelerations saturated smoothly at mu g and mu m g max(l_f, l_r) / I_z
+(friction allows no more), with time constant
 `KINEMATIC_RELAX_S` (at least dt) to r_kin = vx tan d / (l_f + l_r) and vy_kin = l_r r_kin (at rest:
 to 0). The relaxation keeps RK2 stable (dt / tau = 0.5 at dt = 0.05 s) and pulls a state that arrives at
 low speed with the wrong vy, r onto the kinematic one. The steer angle seen by the tyre is clamped to
@@ -42,7 +44,7 @@ from typing import Any
 
 import casadi as ca
 
-from model.params import VehicleParams
+from model.params import GRAVITY_MPS2, VehicleParams
 from model.tyre import (
     fiala_from_slope,
     longitudinal_forces,
@@ -161,7 +163,8 @@ def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_
     cos_d, sin_d = ca.cos(delta), ca.sin(delta)
     front_lat = t.fx_front_n * sin_d + t.fy_front_n * cos_d
     drag = veh.drag_coeff_kgpm * vx * ca.fabs(vx)
-    lam = dynamic_share(vx, floor_mps)
+    lam = dynamic_share(ca.sqrt(vx**2 + vy**2 + PATH_SPEED_EPS_MPS**2), floor_mps)  # a car sliding sideways
+    # is dynamic (its tyres decide), only a slow one is kinematic
     # the lateral forces' (and the yaw coupling's) part of vx', weighted with the dynamic model
     lateral_lon = -t.fy_front_n * sin_d / veh.mass_kg + vy * r
     r_kin = vx * sin_d / (cos_d * veh.wheelbase_m)
@@ -172,10 +175,13 @@ def dynamics(x: SX, u: SX, veh: VehicleParams, floor_mps: SX = SLIP_SPEED_FLOOR_
     xdot[State.Y] = vx * sin_p + vy * cos_p
     xdot[State.PSI] = r
     xdot[State.VX] = (t.fx_front_n * cos_d + t.fx_rear_n - drag) / veh.mass_kg + lam * lateral_lon
+    # the relaxation's accelerations within what friction gives: mu g laterally, mu m g l / I_z in yaw
+    lat_max = veh.mu * GRAVITY_MPS2
+    yaw_max = lat_max * veh.mass_kg * ca.fmax(veh.lf_m, veh.lr_m) / veh.yaw_inertia_kgm2
     xdot[State.VY] = (lam * ((front_lat + t.fy_rear_n) / veh.mass_kg - vx * r)
-                      + (1.0 - lam) * (vy_kin - vy) / relax_s)
+                      + (1.0 - lam) * lat_max * ca.tanh((vy_kin - vy) / (relax_s * lat_max)))
     xdot[State.R] = (lam * (veh.lf_m * front_lat - veh.lr_m * t.fy_rear_n) / veh.yaw_inertia_kgm2
-                     + (1.0 - lam) * (r_kin - r) / relax_s)
+                     + (1.0 - lam) * yaw_max * ca.tanh((r_kin - r) / (relax_s * yaw_max)))
     xdot[State.THETA] = ca.sqrt(vx**2 + vy**2 + PATH_SPEED_EPS_MPS**2)
     xdot[State.DELTA] = u[Input.DELTA_RATE]
     xdot[State.AX] = u[Input.JERK]

@@ -168,3 +168,17 @@ def test_the_tyre_sees_the_steer_angle_clamped_so_the_front_force_never_flips():
     f = dynamics_function(veh)
     below, above = (float(f(_state(vx=5.0, delta=d), [0.0, 0.0])[State.VX]) for d in (1.5, 1.7))
     assert below < 0 and above < 0 and abs(above - below) < 1e-9  # was -5.6 then +5.3 m/s^2 at pi/2
+
+
+def test_a_slow_car_sliding_sideways_decelerates_no_faster_than_friction_allows():
+    # the kinematic blend keyed on vx relaxed a sideways slide (vx = 2, vy = -5.5 m/s) at 4 g
+    from model.vehicle import KINEMATIC_RELAX_S, stable_slip_speed_floor
+
+    for mu in (1.0, 0.4):
+        veh = VehicleParams(mu=mu)
+        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", 2)
+        floor = float(stable_slip_speed_floor(veh, 0.05))
+        f = ca.Function("f", [x, u], [dynamics(x, u, veh, floor, KINEMATIC_RELAX_S)])
+        for vx, vy in ((2.0, -5.5), (0.5, 1.5), (0.0, -0.8)):
+            ay = float(f(_state(vx=vx, vy=vy), [0.0, 0.0])[State.VY])
+            assert abs(ay) <= 1.05 * mu * GRAVITY_MPS2, (mu, vx, vy, ay)
