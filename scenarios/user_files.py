@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import shutil
 import tomllib
 from dataclasses import dataclass, field
@@ -97,6 +98,10 @@ def load_vehicle_file(path: str | Path) -> Task:
     if "vehicle" in data:
         build(VehicleParams, "vehicle")  # every key and value checked
         vehicle = tuple(sorted(data["vehicle"].items()))
+        if "mu" in data["vehicle"]:  # model.save_toml writes every field, mu = 1.0 included
+            logging.getLogger("mmppi").warning(
+                f"note: {path} [vehicle] sets mu = {data['vehicle']['mu']}: the controller believes this "
+                "friction on every road (without it, it knows the scenario's)")
     return Task(vehicle=vehicle, limits=build(Limits, "limits") if "limits" in data else None,
                 weights=build(CostWeights, "weights") if "weights" in data else None)
 

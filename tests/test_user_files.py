@@ -165,3 +165,22 @@ def test_a_vehicle_files_mu_and_a_friction_estimate_fault_conflict(tmp_path):
     with pytest.raises(ValueError, match="mu_estimate = 0.5: use one"):  # the file's mu silently won
         run_closed_loop(catalog.load("dlc-ttc2.0"), "mppi", samples=64, task=task,
                         faults=Faults(mu_estimate=0.5))
+
+
+def test_a_vehicle_file_that_sets_mu_says_so(tmp_path, caplog):
+    # model.save_toml writes every VehicleParams field, mu = 1.0 included: on a 0.7 road the controller then
+    # silently believed 1.0
+    import logging
+
+    from scenarios.user_files import load_vehicle_file
+
+    path = tmp_path / "saved.toml"
+    path.write_text("[vehicle]\nmu = 1.0\nmass_kg = 1200.0\n")
+    with caplog.at_level(logging.WARNING, logger="mmppi"):
+        load_vehicle_file(path)
+    assert "sets mu = 1.0" in caplog.text
+    caplog.clear()
+    path.write_text("[vehicle]\nmass_kg = 1200.0\n")
+    with caplog.at_level(logging.WARNING, logger="mmppi"):
+        load_vehicle_file(path)
+    assert "mu" not in caplog.text
