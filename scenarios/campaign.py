@@ -95,12 +95,11 @@ def _run_campaign_locked(spec: Any, out_dir: Path, jobs: int) -> list[dict[str, 
     cells = spec.cells()
     cells_dir = out_dir / "sweep"
     done = done_cells(cells_dir)
-    reused = len(set(done) & {c["cell_id"] for c in cells})
+    reused = [done[c["cell_id"]]["summary"] for c in cells if c["cell_id"] in done]
     # before any run the folder shows only this campaign's reused runs (a campaign cut short must not leave
     # another campaign's runs, or older runs in its own run folders, beside its own)
-    _only_this_campaigns_summaries(out_dir, [done[c["cell_id"]]["summary"] for c in cells
-                                             if c["cell_id"] in done], set())
-    count, n_runs = [0], len(cells) - reused  # the counter and the ETA count the runs to run
+    _only_this_campaigns_summaries(out_dir, reused, set())
+    count, n_runs = [0], len(cells) - len(reused)  # the counter and the ETA count the runs to run
     written: set[Path] = set()  # the summaries this campaign wrote as its runs finished
 
     def record(row: dict[str, Any]) -> None:
@@ -108,8 +107,8 @@ def _run_campaign_locked(spec: Any, out_dir: Path, jobs: int) -> list[dict[str, 
         _record(row["summary"], out_dir, count[0], n_runs, t0)
         written.add(_run_dir(out_dir, row["summary"]))
 
-    log.info(f"campaign: {len(cells)} runs, {reused} already done in {cells_dir} (same code and settings: "
-             f"reused), {n_runs} to run")
+    log.info(f"campaign: {len(cells)} runs, {len(reused)} already done in {cells_dir} (same code and "
+             f"settings: reused), {n_runs} to run")
     run_sweep(spec, cells_dir, workers=jobs if jobs > 1 else 0, progress=False, on_result=record)
     done = done_cells(cells_dir)
     rows = [done[c["cell_id"]]["summary"] for c in cells]

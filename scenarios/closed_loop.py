@@ -437,8 +437,9 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
     st = sim.state
     end, collision, off_road = outcome["end"], outcome["collision"], outcome["off_road"]
     valid = not outcome["invalid"]
-    failure = controller_failure(end, int(trace["fallback"].sum()), outcome["dropped"], len(solve_ms),
-                                 latency, outcome["dropped_run"], ctl.settings.horizon)
+    fallback_steps = int(trace["fallback"].sum())
+    failure = controller_failure(end, fallback_steps, outcome["dropped"], len(solve_ms), latency,
+                                 outcome["dropped_run"], ctl.settings.horizon)
     success = valid and not collision and not off_road and end in ("goal", "stopped") and failure is None
     solve_arr = np.array(solve_ms)
     after = slice(outcome["reveal_step"] or 0, None) if outcome["reveal_step"] is not None else slice(0, 0)
@@ -480,7 +481,7 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
         "modes_active_steps": int(trace["modes_active"].sum()), "guard_steps": int(trace["guard"].sum()),
         # MMPPI: steps whose extra modes were scored by their cost variants (an obstacle on the path)
         "mode_relief_steps": int(trace["mode_relief"].sum()),
-        "fallback_steps": int(trace["fallback"].sum()),
+        "fallback_steps": fallback_steps,
         # NLP MPC: steps whose solve stopped at its iteration or time limit and applied its last iterate
         "unconverged_steps": int(trace["unconverged"].sum()),
         # --latency: plans whose solve took a whole period or more (never applied)

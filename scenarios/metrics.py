@@ -114,7 +114,7 @@ class StandingCheck:
            obstacles: tuple[Obstacle, ...] | list[Obstacle], veh: VehicleParams) -> StandingCheck:
         # an obstacle that never moves keeps its present gap (>= 0: the car has not hit it): only movers
         # and the present instant are sampled
-        movers = [ob for ob in obstacles if _moves(ob, t_from_s, t_to_s)]
+        movers = [ob for ob in obstacles if _moves(ob, t_to_s)]
         gap, when = clearance_m(x, y, psi, t_from_s, obstacles, veh), t_from_s
         for t in np.arange(t_from_s + STANDING_STEP_S, t_to_s + 0.5 * STANDING_STEP_S, STANDING_STEP_S):
             g = clearance_m(x, y, psi, float(t), movers, veh)
@@ -130,8 +130,9 @@ class StandingCheck:
                 and abs(psi - self.psi_rad) <= 1e-3)
 
 
-def _moves(ob: Obstacle, t_from_s: float, t_to_s: float) -> bool:
-    """Whether the obstacle's shape may move between the two times (a track, or a nonzero velocity)."""
+def _moves(ob: Obstacle, t_to_s: float) -> bool:
+    """Whether the obstacle's shape may move before `t_to_s` (a track, or a nonzero velocity from a start
+    before it)."""
     return bool(ob.track) or (ob.vx_mps != 0.0 or ob.vy_mps != 0.0) and ob.start_s < t_to_s
 
 
