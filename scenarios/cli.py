@@ -326,13 +326,26 @@ def _settings_for(args: argparse.Namespace, user, sampling: bool = True) -> tupl
 
 
 def _mppi_overrides(args: argparse.Namespace, user) -> dict[str, object]:
-    """MPPISettings fields from --settings' [mppi] and --setting KEY=VALUE (which wins), checked."""
+    """MPPISettings fields from --settings' [mppi] and --setting KEY=VALUE (which wins), checked.
+
+    A file or --setting that sets `samples` or `backend` sets `args.samples` / `args.backend` too, so the
+    run, its summary and a campaign's header name the K and backend that ran; the flag given as well
+    with another value is an error."""
     from mmppi.settings import MPPISettings
 
-    overrides = {**dict(user.settings.mppi), **_settings_overrides(getattr(args, "setting", None))}
+    from_file, from_flags = dict(user.settings.mppi), _settings_overrides(getattr(args, "setting", None))
+    overrides = {**from_file, **from_flags}
     if "seed" in overrides:
         raise ValueError("--setting seed: the seed is per run (--seed, or --seeds and --first-seed)")
     MPPISettings.from_dict(overrides, where="--setting", exclude=("seed",))  # unknown names, bad values
+    for key in ("samples", "backend"):
+        if key not in overrides or not hasattr(args, key):
+            continue
+        if key in getattr(args, "given", ()) and overrides[key] != getattr(args, key):
+            where = f"--setting {key}=" if key in from_flags else f"--settings {args.settings}: [mppi] {key} = "
+            raise ValueError(f"--{key} {getattr(args, key)} and {where}{overrides[key]} disagree: give one "
+                             f"(--setting {key}=... overrides the file)")
+        setattr(args, key, overrides[key])
     return overrides
 
 
@@ -520,10 +533,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="a built-in scenario (see `mmppi scenarios`) or a scenario TOML file")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
-                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
+    _add_backend_and_samples(p)
     p.add_argument("--seed", type=int, default=0, help="the run's seed (sampling, perception noise)")
-    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
     p.add_argument("--mu", type=float, help="override the road friction")
     p.add_argument("--ttc", type=float, help="override the reveal TTC [s]")
     p.add_argument("--speed", type=float, help="override the initial and reference speed [m/s]")
@@ -534,6 +545,21 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     _add_nlp_options(p)
     _add_user_file_options(p)
     _add_fault_option(p)
+
+
+class _Given(argparse.Action):
+    """Stores the value and notes that the flag was given (in `args.given`): a settings file or --setting
+    that sets the same field differently is then an error, not a silent choice (`_mppi_overrides`)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+        namespace.given = {*getattr(namespace, "given", ()), self.dest}
+
+
+def _add_backend_and_samples(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"), action=_Given,
+                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
+    p.add_argument("--samples", type=int, default=2600, action=_Given, help="K, samples per control step")
 
 
 def _add_fault_option(p: argparse.ArgumentParser) -> None:
@@ -689,9 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", help="comma-separated (default: the four reference scenarios)")
     p.add_argument("--controllers", "--controller", dest="controllers", default="mmppi,mppi",
                    help="comma-separated controllers")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
-                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
-    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
+    _add_backend_and_samples(p)
     p.add_argument("--out", default="results/campaign", help="output folder")
     p.add_argument("--latency", action="store_true", help="apply each input after its measured solve time")
     _add_nlp_options(p)
@@ -709,11 +733,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
     p.add_argument("--controllers", "--controller", dest="controllers", default="mmppi,mppi",
                    help="comma-separated controllers")
-    p.add_argument("--backend", default="c", choices=("c", "cuda", "casadi"),
-                   help="the rollout evaluator: c (gcc, OpenMP, SIMD), cuda (CuPy) or casadi (no compiler)")
+    _add_backend_and_samples(p)
     p.add_argument("--plant", default="double-track", choices=("double-track", "commonroad-std"),
                    help="the simulated car")
-    p.add_argument("--samples", type=int, default=2600, help="K, samples per control step")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="an existing Dask scheduler (default: a LocalCluster, one worker per core)")
     p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")

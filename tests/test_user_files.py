@@ -184,3 +184,35 @@ def test_a_vehicle_file_that_sets_mu_says_so(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="mmppi"):
         load_vehicle_file(path)
     assert "mu" not in caplog.text
+
+
+@pytest.mark.parametrize("command", [
+    ["run", "curve"],
+    ["campaign", "--scenarios", "curve", "--seeds", "1"],
+    ["sweep", "--scenario", "curve", "--seeds", "1"],
+])
+@pytest.mark.parametrize("flags, message", [
+    (["--samples", "64"], r"--samples 64 and --settings .*s.toml: \[mppi\] samples = 128 disagree"),
+    (["--samples", "64", "--setting", "samples=32"], r"--samples 64 and --setting samples=32 disagree"),
+    (["--backend", "casadi", "--setting", "backend=\"c\""], r"--backend casadi and --setting backend=c"),
+])
+def test_a_flag_and_a_settings_file_that_disagree_are_an_error(tmp_path, capsys, command, flags, message):
+    # the file's samples silently beat --samples (and a campaign's header named the flag's K)
+    import re
+
+    out = tmp_path / "out"
+    settings = write(tmp_path, "s.toml", SETTINGS)
+    assert main([*command, "--settings", str(settings), *flags, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and re.search(message, err), err
+    assert not out.exists()
+
+
+def test_a_settings_files_samples_are_what_the_campaign_reports(tmp_path):
+    settings = write(tmp_path, "s.toml", "[mppi]\nsamples = 48\n")
+    out = tmp_path / "camp"
+    assert main(["campaign", "--scenarios", "curve", "--seeds", "1", "--controllers", "mppi",
+                 "--settings", str(settings), "--out", str(out)]) == 0
+    assert "K = 48" in (out / "results.md").read_text()
+    summary = json.loads(next(out.rglob("summary.json")).read_text())
+    assert summary["samples"] == 48
