@@ -21,10 +21,14 @@ from mmppi.modes import MODES
 log = logging.getLogger("mmppi")
 
 
-def _scenario(summary: dict[str, Any], scenario: str | None) -> Any:
+def _scenario(summary: dict[str, Any], scenario: str | None, run_dir: Path) -> Any:
+    """The run's scenario: `scenario` if given, else the built-in of its name, else the copy of the
+    scenario file that `mmppi run` left in `run_dir`."""
     from scenarios import catalog
+    from scenarios.runner import SCENARIO_COPY
 
-    name = scenario or summary["scenario"]
+    copies = sorted(run_dir.glob(f"{SCENARIO_COPY}.*"))
+    name = scenario or (str(copies[0]) if copies and "scenario_file" in summary else summary["scenario"])
     try:
         base = catalog.load(name)
     except ValueError as err:
@@ -64,7 +68,7 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
                          "`mmppi run`, or one of an older version; rerun the run")
     if every < 1 or not fps > 0:
         raise ValueError(f"every = {every}, fps = {fps}: must be >= 1 and > 0")
-    scen = _scenario(summary, scenario)
+    scen = _scenario(summary, scenario, run_dir)
     body = prediction_vehicle(scen.mu)
     t, x, y = tr["t_s"], tr["x_m"], tr["y_m"]
     plans = tr["plans_xy"]

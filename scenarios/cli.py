@@ -342,7 +342,8 @@ def _mppi_overrides(args: argparse.Namespace, user) -> dict[str, object]:
         if key not in overrides or not hasattr(args, key):
             continue
         if key in getattr(args, "given", ()) and overrides[key] != getattr(args, key):
-            where = f"--setting {key}=" if key in from_flags else f"--settings {args.settings}: [mppi] {key} = "
+            where = (f"--setting {key}=" if key in from_flags
+                     else f"--settings {args.settings}: [mppi] {key} = ")
             raise ValueError(f"--{key} {getattr(args, key)} and {where}{overrides[key]} disagree: give one "
                              f"(--setting {key}=... overrides the file)")
         setattr(args, key, overrides[key])
@@ -681,7 +682,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("animate", help="animation of a run: animation.gif (and .mp4 where ffmpeg exists)")
     p.add_argument("run_dir", help="a run's folder (summary.json, trace.npz)")
-    p.add_argument("--scenario", help="the scenario file the run used, if it was not a built-in one")
+    p.add_argument("--scenario", help="the scenario file the run used (default: the built-in of the run's "
+                                      "name, or the copy of its scenario file in RUN_DIR)")
     p.add_argument("--fps", type=float, default=10.0, help="frames per second (default: %(default)s)")
     p.add_argument("--every", type=int, default=1, help="every n-th control step (default: %(default)s)")
     p.set_defaults(func=_cmd_animate)

@@ -9,10 +9,12 @@ that claims anything; it is strict JSON (a non-finite number becomes null, with 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -27,6 +29,8 @@ from scenarios.figures import plot_compare, plot_optimality, plot_snapshots, plo
 log = logging.getLogger("mmppi")  # progress and notes: stderr via the CLI (-v/-q); results: stdout
 
 DEMO_SCENARIOS = ("dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu")
+#: A run of a scenario file keeps a copy of it as scenario.toml / scenario.xml (what `animate` redraws).
+SCENARIO_COPY = "scenario"
 
 
 def json_safe(obj: Any, where: str = "", bad: list[str] | None = None) -> Any:
@@ -126,10 +130,18 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
         result.summary["user_files"] = files
     if overrides and controller != "nlp":
         result.summary["settings_overrides"] = dict(overrides)
+    scenario_file = None if scenario_name in catalog.available() else Path(scenario_name)
+    if scenario_file is not None:
+        result.summary["scenario_file"] = {"path": str(scenario_file.resolve()),
+                                           "sha256": hashlib.sha256(scenario_file.read_bytes()).hexdigest()}
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:
         write_run(result, scenario, out_dir)
+        for stale in out_dir.glob(f"{SCENARIO_COPY}.*"):
+            stale.unlink()
+        if scenario_file is not None:  # `mmppi animate RUN_DIR` finds it there
+            shutil.copyfile(scenario_file, out_dir / f"{SCENARIO_COPY}{scenario_file.suffix.lower()}")
         if user is not None:
             user.copy_into(out_dir)
         if verbose:

@@ -173,11 +173,15 @@ class UserFiles:
         return out
 
     def copy_into(self, run_dir: Path) -> list[Path]:
-        """Copy the files given into `run_dir` as vehicle.toml / settings.toml; the copies."""
+        """Copy the files given into `run_dir` as vehicle.toml / settings.toml (a copy left there by an
+        earlier run with a file not given now is removed: it would read as this run's); the copies."""
         copies = []
         for name, path in (("vehicle", self.vehicle_path), ("settings", self.settings_path)):
+            copy = Path(run_dir) / f"{name}.toml"
             if path is not None:
-                copies.append(Path(shutil.copyfile(path, Path(run_dir) / f"{name}.toml")))
+                copies.append(Path(shutil.copyfile(path, copy)))
+            else:
+                copy.unlink(missing_ok=True)
         return copies
 
 

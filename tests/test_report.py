@@ -73,3 +73,24 @@ def test_markdown_subset():
     assert out == "<h3>T</h3>\n<table><tr><th>x</th></tr><tr><td><code>y</code></td></tr></table>"
     with pytest.raises(ValueError, match="not a directory"):
         write_report(Path("/nonexistent/dir"))
+
+
+def test_a_scenario_files_run_animates_from_its_own_copy(tmp_path):
+    # `mmppi animate RUN_DIR` of a scenario file's run needed --scenario FILE (or failed on a moved file)
+    import json
+    import shutil
+
+    from scenarios import catalog
+    from scenarios.animate import animate_run
+
+    road = tmp_path / "my-road.toml"
+    shutil.copyfile(catalog.DATA_DIR / "curve.toml", road)
+    out = tmp_path / "run"
+    run_one(str(road), "mppi", samples=48, out_dir=out, verbose=False)
+    road.unlink()  # moved away after the run
+    assert (out / "scenario.toml").is_file()
+    assert json.loads((out / "summary.json").read_text())["scenario_file"]["path"] == str(road.resolve())
+    assert animate_run(out, every=40, mp4=False) == [out / "animation.gif"]
+    run_one("curve", "mppi", samples=48, out_dir=out, verbose=False)  # a built-in's run in the same folder
+    assert not (out / "scenario.toml").exists()
+    assert "scenario_file" not in json.loads((out / "summary.json").read_text())

@@ -216,3 +216,12 @@ def test_a_settings_files_samples_are_what_the_campaign_reports(tmp_path):
     assert "K = 48" in (out / "results.md").read_text()
     summary = json.loads(next(out.rglob("summary.json")).read_text())
     assert summary["samples"] == 48
+
+
+def test_a_reused_run_folder_keeps_no_copy_of_a_file_this_run_did_not_use(tmp_path):
+    settings = write(tmp_path, "s.toml", "[mppi]\ntemperature = 30.0\n")
+    out = tmp_path / "run"
+    args = ["run", "curve", "--controller", "mppi", "--samples", "48", "--out", str(out)]
+    assert main([*args, "--settings", str(settings)]) == 0 and (out / "settings.toml").is_file()
+    assert main(args) == 0
+    assert not (out / "settings.toml").exists()  # it read as this run's settings
