@@ -171,7 +171,7 @@ def provenance(spec: Any, rows: list[dict[str, Any]]) -> str:
     latency, settings, faults, vehicle."""
     from scenarios.sweep import _commit  # the version the cells were keyed by
 
-    faults = spec.faults.active if spec.faults is not None else {}
+    faults = spec.faults.changes if spec.faults is not None else {}
     parts = [f"{len(rows)} run(s)", f"code {_commit()}", f"backend {spec.backend}", f"K = {spec.samples}",
              f"plant {spec.plant}", f"actuation {spec.actuation}" + (", latency" if spec.latency else ""),
              f"settings {dict(spec.overrides) or 'defaults'}"]

@@ -183,7 +183,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     (`scenarios.plant_params.PlantParams`), else the default plant's actuators.
     """
     rng = np.random.default_rng(seed)
-    faults = scenario.faults.merged(**(faults.active if faults else {}))
+    faults = scenario.faults.merged(**(faults.changes if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
     file_vehicle = dict(getattr(task, "vehicle", ()) or ())

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 #: Standard deviations of `state_noise`: X, Y [m], yaw [rad], vx, vy [m/s].
@@ -37,6 +37,9 @@ class Faults:
     steer_rate_scale: float = 1.0
     state_noise: bool = False
     overrun_at_reveal: bool = False
+    #: the fields a --fault KEY=VALUE set, nominal values too: `changes` applies them over a scenario
+    #: file's [faults] (actuator_delay_s=0 switches the file's delay off)
+    given: frozenset[str] = field(default=frozenset(), compare=False, repr=False)
 
     def __post_init__(self) -> None:
         def bad(name: str, rule: str) -> ValueError:
@@ -60,15 +63,19 @@ class Faults:
     def active(self) -> dict[str, Any]:
         """The fields that differ from the nominal (no fault) value."""
         nominal = Faults()
-        return {f.name: getattr(self, f.name) for f in fields(self)
-                if getattr(self, f.name) != getattr(nominal, f.name)}
+        return {name: getattr(self, name) for name in FIELDS if getattr(self, name) != getattr(nominal, name)}
+
+    @property
+    def changes(self) -> dict[str, Any]:
+        """What these faults change when merged over a scenario's own: the active fields and those given."""
+        return {name: getattr(self, name) for name in FIELDS if name in self.active or name in self.given}
 
     def merged(self, **changes: Any) -> Faults:
         return dataclasses.replace(self, **changes)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "faults") -> Faults:
-        known = {f.name for f in fields(cls)}
+        known = set(FIELDS)
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"{where}: unknown fault(s) {sorted(unknown)}; known: {sorted(known)}")
@@ -88,8 +95,14 @@ class Faults:
                 continue
             text = value.strip().lower()
             parsed: Any = text == "true" if text in ("true", "false") else _float(key, value)
-            faults = faults.merged(**cls.from_dict({key.strip(): parsed}, where="--fault").active)
+            key = key.strip()
+            faults = faults.merged(**{key: getattr(cls.from_dict({key: parsed}, where="--fault"), key)},
+                                   given=faults.given | {key})
         return faults
+
+
+#: the fault fields (not `given`)
+FIELDS = tuple(f.name for f in fields(Faults) if f.name != "given")
 
 
 def _number(value: Any) -> bool:

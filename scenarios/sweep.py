@@ -194,7 +194,7 @@ def cell_id(cell: dict[str, Any], spec: SweepSpec, scenario_digest: str) -> str:
     version: the git commit and a hash of the uncommitted changes to tracked files (`code_version`), so a
     cell is reused only by the same code."""
     extra = [spec.backend, spec.plant, spec.samples, spec.actuation, repr(spec.overrides),
-             repr(spec.faults.active if spec.faults is not None else {}),
+             repr(spec.faults.changes if spec.faults is not None else {}),
              repr(asdict(spec.nlp_settings)) if spec.nlp_settings is not None else "", spec.latency,
              repr(spec.task.as_summary()) if spec.task is not None else "", _commit(), scenario_digest]
     key = json.dumps([cell[a] for a in AXES] + extra, default=repr)

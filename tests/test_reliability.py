@@ -278,6 +278,19 @@ def test_faults_parse_presets_and_pairs_and_reject_bad_ones(tmp_path):
         catalog.load(str(tmp_path / "g.toml"))
 
 
+def test_a_fault_flag_at_its_nominal_value_switches_a_scenario_files_fault_off(tmp_path):
+    # `--fault dropout_s=0` was dropped as "no fault", so the file's dropout stayed on
+    from scenarios.faults import Faults
+
+    (tmp_path / "f.toml").write_text((catalog.DATA_DIR / "curve.toml").read_text()
+                                     + "\n[faults]\ndropout_s = 0.2\nstate_noise = true\n")
+    scenario = catalog.load(str(tmp_path / "f.toml"))
+    off = Faults.parse(["dropout_s=0"])
+    assert off == Faults() and off.changes == {"dropout_s": 0.0}
+    assert scenario.faults.merged(**off.changes).active == {"state_noise": True}
+    assert scenario.faults.merged(**Faults.parse(["mu-overestimate"]).changes).dropout_s == 0.2
+
+
 def _faulty_run(**faults):
     import dataclasses
 
