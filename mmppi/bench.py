@@ -250,10 +250,13 @@ def run_bench(kind: str = "all", backends: list[str] | None = None, samples: int
                  if n.split("-")[0] in backends or n.startswith("casadi") and "c" in backends]
         if verbose:
             log.info(f"rollout, K = {samples}, T = {horizon}: {', '.join(names)} ...")
-        for name in names:
-            results += _guarded(name, lambda name=name: rollout_bench(samples, horizon, [name],
-                                                                      max(repeats, 20)), on_row)
-        _relative_to_c(results)
+        for name in names:  # c-float32 first: each later row is streamed with its ratio to it
+            rows = _guarded(name, lambda name=name: rollout_bench(samples, horizon, [name], max(repeats, 20)),
+                            None)
+            results += rows
+            _relative_to_c(results)
+            for row in rows if on_row is not None else ():
+                on_row(row)
     for ctl in ("mmppi", "mppi"):
         if kind in ("all", "sampling", ctl):
             for backend in backends:

@@ -86,8 +86,10 @@ def test_a_bench_step_that_falls_back_is_an_error_row_and_the_rows_stream(capsys
     assert "kernel broken" in report["mmppi-c-float32-step"]["error"]
     assert report["mmppi-c-float32-step"]["fallback_steps"] == 8
     assert "error" not in report["mppi-c-float32-step"] and "error" not in report["c-float32"]
-    streamed = [json.loads(line)["name"] for line in rows.read_text().splitlines()]
-    assert streamed[:2] == ["c-float32", "c-float64"] and "mppi-c-float32-step" in streamed
+    streamed = [json.loads(line) for line in rows.read_text().splitlines()]
+    assert [r["name"] for r in streamed[:2]] == ["c-float32", "c-float64"]
+    assert "mppi-c-float32-step" in {r["name"] for r in streamed}
+    assert streamed[1]["slower_than_c_float32"] > 1.0  # streamed with its ratio, as in the report
 
 
 def test_every_flag_has_a_help_text_and_controller_flags_have_both_spellings():
