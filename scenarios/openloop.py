@@ -130,8 +130,12 @@ def openloop_demo(out_dir: Path) -> Path:
     ]
     for run in runs:
         peak = np.abs(run.ay_mps2).max() / (run.mu * GRAVITY_MPS2)
-        print(f"  {run.label:38s} peak |a_y| = {peak:4.2f} mu g, final speed "
-              f"{run.x[-1, State.VX] * 3.6:5.1f} km/h, total cost {run.terms.sum():9.1f}")
+        # the speed over ground and the heading change: a car that spun slides on backwards (vx < 0)
+        speed = np.hypot(run.x[-1, State.VX], run.x[-1, State.VY])
+        heading = np.degrees(run.x[-1, State.PSI] - run.x[0, State.PSI])
+        print(f"  {run.label:38s} peak |a_y| = {peak:4.2f} mu g, final speed {speed * 3.6:5.1f} km/h, "
+              f"heading {heading:+6.1f} deg{' (spun)' if abs(heading) > 90 else ''}, total cost "
+              f"{run.terms.sum():9.1f}")
     path = plot_openloop(runs, out_dir / "openloop.png")
     print(f"figure: {path}")
     return path
