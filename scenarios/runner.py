@@ -14,7 +14,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -25,12 +24,14 @@ from scenarios import catalog
 from scenarios.actuation import DEFAULT_ACTUATION
 from scenarios.closed_loop import RunResult, run_closed_loop
 from scenarios.figures import plot_compare, plot_optimality, plot_snapshots, plot_timeseries
+from scenarios.user_files import UserFiles
 
 log = logging.getLogger("mmppi")  # progress and notes: stderr via the CLI (-v/-q); results: stdout
 
 DEMO_SCENARIOS = ("dlc-ttc2.0", "dlc-ttc1.7", "occlusion", "dlc-low-mu")
 #: A run of a scenario file keeps a copy of it as scenario.toml / scenario.xml (what `animate` redraws).
 SCENARIO_COPY = "scenario"
+SCENARIO_SUFFIXES = (".toml", ".xml")
 
 
 def json_safe(obj: Any, where: str = "", bad: list[str] | None = None) -> Any:
@@ -39,6 +40,8 @@ def json_safe(obj: Any, where: str = "", bad: list[str] | None = None) -> Any:
     bad = [] if bad is None else bad
     if isinstance(obj, dict):
         return {k: json_safe(v, f"{where}.{k}" if where else str(k), bad) for k, v in obj.items()}
+    if isinstance(obj, set | frozenset):
+        obj = sorted(obj)
     if isinstance(obj, list | tuple):
         return [json_safe(v, f"{where}[{i}]", bad) for i, v in enumerate(obj)]
     if isinstance(obj, np.generic):
@@ -114,6 +117,9 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
         # a run that fails below (or is interrupted) must not leave the folder's previous summary behind
         (out_dir / "summary.json").unlink(missing_ok=True)
     scenario = catalog.load(scenario_name).with_overrides(mu, ttc_s, speed_mps)
+    # a scenario file's bytes as run (the copy in `out_dir` may be the file itself: `run DIR/scenario.toml`)
+    scenario_file = None if scenario_name in catalog.available() else Path(scenario_name)
+    scenario_bytes = scenario_file.read_bytes() if scenario_file is not None else b""
     say = log.info if verbose else None
     if verbose:
         if controller == "nlp":  # a CasADi NLP: no backend, no samples
@@ -130,20 +136,18 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
         result.summary["user_files"] = files
     if overrides and controller != "nlp":
         result.summary["settings_overrides"] = dict(overrides)
-    scenario_file = None if scenario_name in catalog.available() else Path(scenario_name)
     if scenario_file is not None:
         result.summary["scenario_file"] = {"path": str(scenario_file.resolve()),
-                                           "sha256": hashlib.sha256(scenario_file.read_bytes()).hexdigest()}
+                                           "sha256": hashlib.sha256(scenario_bytes).hexdigest()}
     if verbose:
         print(_one_line(result.summary))
     if out_dir is not None:
         write_run(result, scenario, out_dir)
-        for stale in out_dir.glob(f"{SCENARIO_COPY}.*"):
-            stale.unlink()
+        for suffix in SCENARIO_SUFFIXES:  # an earlier run's copy would read as this run's scenario
+            (out_dir / f"{SCENARIO_COPY}{suffix}").unlink(missing_ok=True)
         if scenario_file is not None:  # `mmppi animate RUN_DIR` finds it there
-            shutil.copyfile(scenario_file, out_dir / f"{SCENARIO_COPY}{scenario_file.suffix.lower()}")
-        if user is not None:
-            user.copy_into(out_dir)
+            (out_dir / f"{SCENARIO_COPY}{scenario_file.suffix.lower()}").write_bytes(scenario_bytes)
+        (user if user is not None else UserFiles()).copy_into(out_dir)
         if verbose:
             log.info(f"  wrote {out_dir}/summary.json, trace.npz, snapshots.png, timeseries.png")
     return result

@@ -168,7 +168,8 @@ class SweepSpec:
         independent runs in the tables (it runs the first seed only)."""
         if controller != "nlp":
             return True
-        return bool(getattr(self.faults, "state_noise", False) or catalog.load(scenario).faults.state_noise)
+        faults = catalog.load(scenario).faults  # the file's, with --fault over them (state_noise=false too)
+        return faults.merged(**(self.faults.changes if self.faults is not None else {})).state_noise
 
     def cells(self) -> list[dict[str, Any]]:
         """Every cell: the axis values (None: the scenario's own) and a stable id."""

@@ -178,10 +178,12 @@ class UserFiles:
         copies = []
         for name, path in (("vehicle", self.vehicle_path), ("settings", self.settings_path)):
             copy = Path(run_dir) / f"{name}.toml"
-            if path is not None:
-                copies.append(Path(shutil.copyfile(path, copy)))
-            else:
+            if path is None:
                 copy.unlink(missing_ok=True)
+            elif copy.exists() and copy.samefile(path):  # a rerun from the folder's own copy
+                copies.append(copy)
+            else:
+                copies.append(Path(shutil.copyfile(path, copy)))
         return copies
 
 

@@ -291,6 +291,29 @@ def test_a_fault_flag_at_its_nominal_value_switches_a_scenario_files_fault_off(t
     assert scenario.faults.merged(**Faults.parse(["mu-overestimate"]).changes).dropout_s == 0.2
 
 
+def test_a_campaign_with_a_fault_flag_runs_and_records_it(tmp_path):
+    # the Faults' `given` set was not JSON: every campaign (faults or not) failed writing sweep.json
+    import json
+
+    from scenarios.cli import main
+    from scenarios.faults import Faults
+    from scenarios.sweep import SweepSpec
+
+    (tmp_path / "noisy.toml").write_text((catalog.DATA_DIR / "curve.toml").read_text()
+                                         + "\n[faults]\nstate_noise = true\n")
+    noisy = str(tmp_path / "noisy.toml")
+    # a file's state noise switched off: the NLP is deterministic again and runs its first seed only
+    off = SweepSpec((noisy,), seeds=3, controllers=("nlp",), faults=Faults.parse(["state_noise=false"]))
+    assert len(off.cells()) == 1 and len(SweepSpec((noisy,), seeds=3, controllers=("nlp",)).cells()) == 3
+    out = tmp_path / "camp"
+    assert main(["campaign", "--scenarios", noisy, "--seeds", "1", "--controllers", "mppi", "--samples", "48",
+                 "--fault", "state_noise=false", "--out", str(out)]) == 0
+    assert json.loads((out / "sweep" / "sweep.json").read_text())["faults"]["given"] == ["state_noise"]
+    assert "faults {'state_noise': False}" in (out / "results.md").read_text()
+    summary = json.loads(next(out.rglob("summary.json")).read_text())
+    assert summary["faults"] == {}  # the file's noise is off
+
+
 def _faulty_run(**faults):
     import dataclasses
 

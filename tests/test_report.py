@@ -94,3 +94,27 @@ def test_a_scenario_files_run_animates_from_its_own_copy(tmp_path):
     run_one("curve", "mppi", samples=48, out_dir=out, verbose=False)  # a built-in's run in the same folder
     assert not (out / "scenario.toml").exists()
     assert "scenario_file" not in json.loads((out / "summary.json").read_text())
+
+
+def test_a_rerun_from_the_run_folders_own_scenario_copy_keeps_it(tmp_path):
+    # the stale-copy clean-up deleted the input file itself, then failed copying it
+    import shutil
+
+    from scenarios import catalog
+
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copyfile(catalog.DATA_DIR / "curve.toml", out / "scenario.toml")
+    (out / "scenario.toml.bak").write_text("mine")
+    run_one(str(out / "scenario.toml"), "mppi", samples=48, out_dir=out, verbose=False)
+    assert (out / "scenario.toml").read_bytes() == (catalog.DATA_DIR / "curve.toml").read_bytes()
+    assert (out / "scenario.toml.bak").read_text() == "mine"  # not ours to remove
+
+
+def test_a_run_without_user_files_removes_an_earlier_runs_copies(tmp_path):
+    # `mmppi demo` / run_one(user=None) left an earlier run's settings.toml beside its own summary
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "settings.toml").write_text("[mppi]\ntemperature = 30.0\n")
+    run_one("curve", "mppi", samples=48, out_dir=out, verbose=False)
+    assert not (out / "settings.toml").exists()

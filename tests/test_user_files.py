@@ -225,3 +225,11 @@ def test_a_reused_run_folder_keeps_no_copy_of_a_file_this_run_did_not_use(tmp_pa
     assert main([*args, "--settings", str(settings)]) == 0 and (out / "settings.toml").is_file()
     assert main(args) == 0
     assert not (out / "settings.toml").exists()  # it read as this run's settings
+
+
+def test_a_rerun_from_the_folders_own_settings_copy_works(tmp_path):
+    out = tmp_path / "run"
+    args = ["run", "curve", "--controller", "mppi", "--samples", "48", "--out", str(out)]
+    assert main([*args, "--settings", str(write(tmp_path, "s.toml", "[mppi]\ntemperature = 30.0\n"))]) == 0
+    assert main([*args, "--settings", str(out / "settings.toml")]) == 0  # shutil.SameFileError before
+    assert "temperature = 30.0" in (out / "settings.toml").read_text()
