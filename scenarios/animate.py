@@ -25,9 +25,9 @@ def _scenario(summary: dict[str, Any], scenario: str | None, run_dir: Path) -> A
     """The run's scenario: `scenario` if given, else the built-in of its name, else the copy of the
     scenario file that `mmppi run` left in `run_dir`."""
     from scenarios import catalog
-    from scenarios.runner import SCENARIO_COPY
+    from scenarios.runner import SCENARIO_COPY, SCENARIO_SUFFIXES
 
-    copies = sorted(run_dir.glob(f"{SCENARIO_COPY}.*"))
+    copies = [c for c in (run_dir / f"{SCENARIO_COPY}{ext}" for ext in SCENARIO_SUFFIXES) if c.is_file()]
     name = scenario or (str(copies[0]) if copies and "scenario_file" in summary else summary["scenario"])
     try:
         base = catalog.load(name)
