@@ -68,7 +68,8 @@ class Faults:
     @property
     def changes(self) -> dict[str, Any]:
         """What these faults change when merged over a scenario's own: the active fields and those given."""
-        return {name: getattr(self, name) for name in FIELDS if name in self.active or name in self.given}
+        active = self.active
+        return {name: getattr(self, name) for name in FIELDS if name in active or name in self.given}
 
     def merged(self, **changes: Any) -> Faults:
         return dataclasses.replace(self, **changes)
