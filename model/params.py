@@ -253,13 +253,18 @@ def load_toml(path: str | Path) -> dict[str, _Params]:
     return {key: cls.from_dict(data.get(key, {})) for key, cls in PARAM_CLASSES.items()}
 
 
-def save_toml(path: str | Path, **params: _Params) -> None:
-    """Write each given parameter set as a TOML table named by its keyword (vehicle=, limits=, weights=)."""
+def save_toml(path: str | Path, *, with_mu: bool = False, **params: _Params) -> None:
+    """Write each given parameter set as a TOML table named by its keyword (vehicle=, limits=, weights=).
+
+    `VehicleParams.mu` is the road's friction, not the car's: a vehicle file that sets it fixes the
+    controller's belief on every road, so it is written only with `with_mu=True`.
+    """
     lines: list[str] = []
     for key, obj in params.items():
         if key not in PARAM_CLASSES or not isinstance(obj, PARAM_CLASSES[key]):
             raise ValueError(f"save_toml: {key}= must be a {PARAM_CLASSES.get(key, _Params).__name__}")
         lines.append(f"[{key}]")
-        lines += [f"{name} = {value!r}" for name, value in obj.to_dict().items()]
+        lines += [f"{name} = {value!r}" for name, value in obj.to_dict().items()
+                  if with_mu or not (key == "vehicle" and name == "mu")]
         lines.append("")
     Path(path).write_text("\n".join(lines))

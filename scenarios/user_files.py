@@ -98,7 +98,7 @@ def load_vehicle_file(path: str | Path) -> Task:
     if "vehicle" in data:
         build(VehicleParams, "vehicle")  # every key and value checked
         vehicle = tuple(sorted(data["vehicle"].items()))
-        if "mu" in data["vehicle"]:  # model.save_toml writes every field, mu = 1.0 included
+        if "mu" in data["vehicle"]:  # a hand-written file, or model.save_toml(with_mu=True)
             logging.getLogger("mmppi").warning(
                 f"note: {path} [vehicle] sets mu = {data['vehicle']['mu']}: the controller believes this "
                 "friction on every road (without it, it knows the scenario's)")

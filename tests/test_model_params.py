@@ -49,9 +49,18 @@ def test_non_number_rejected():
 def test_toml_round_trip(tmp_path):
     veh, lim, w = VehicleParams(mu=0.4), Limits(max_jerk_mps3=12.0), CostWeights(contour=3.0)
     path = tmp_path / "car.toml"
-    save_toml(path, vehicle=veh, limits=lim, weights=w)
+    save_toml(path, vehicle=veh, limits=lim, weights=w, with_mu=True)
     loaded = load_toml(path)
     assert loaded["vehicle"] == veh and loaded["limits"] == lim and loaded["weights"] == w
+
+
+def test_toml_leaves_the_road_friction_out_unless_asked(tmp_path):
+    # a vehicle file with mu fixes the controller's friction belief on every road (scenarios warn about it)
+    path = tmp_path / "car.toml"
+    save_toml(path, vehicle=VehicleParams(mu=0.4, mass_kg=1200.0))
+    assert "mu" not in path.read_text().split()
+    loaded = load_toml(path)["vehicle"]
+    assert loaded.mass_kg == 1200.0 and loaded.mu == VehicleParams().mu
 
 
 def test_toml_unknown_field_and_table(tmp_path):

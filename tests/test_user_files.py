@@ -168,7 +168,7 @@ def test_a_vehicle_files_mu_and_a_friction_estimate_fault_conflict(tmp_path):
 
 
 def test_a_vehicle_file_that_sets_mu_says_so(tmp_path, caplog):
-    # model.save_toml writes every VehicleParams field, mu = 1.0 included: on a 0.7 road the controller then
+    # a vehicle file with mu = 1.0 (model.save_toml wrote it once): on a 0.7 road the controller then
     # silently believed 1.0
     import logging
 
