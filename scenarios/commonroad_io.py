@@ -23,6 +23,11 @@ Optional extra `commonroad` (commonroad-io 2024.x, the 2020a XML format of the b
   error naming the obstacle). A dynamic obstacle follows its own recorded trajectory in the world
   (`Obstacle.track`); the controller still predicts it at constant velocity.
 
+* **frame:** every position is shifted by the whole number of kilometres (`FRAME_GRID_M`) that brings the
+  ego's start within 500 m of the origin (`frame_origin_m`): the float32 kernels lose accuracy far from the
+  origin (6 mm at 10 km, 5 cm at 100 km; maps in UTM coordinates lie at 10^5-10^6 m). A file already near
+  its origin is not moved. `facts["frame"]` states the shift, and `write_solution` adds it back.
+
 CommonRoad has no friction and no occlusion: `mu` is 1.0 (`--mu` overrides) and obstacles are perceived from
 the start (`reveal = "always"`).
 
@@ -54,6 +59,7 @@ FIT_TOLERANCE_M = 0.25  # largest lateral gap between the fitted path and the la
 RESAMPLE_M = 1.0  # centre-line sampling for the fit [m]
 LANE_WIDTH_M = 3.5
 EXPORT_DT_S = 0.1
+FRAME_GRID_M = 1000.0  # the import's shift of the file's frame is a multiple of this [m]
 
 
 def _require() -> None:
@@ -305,6 +311,12 @@ def _check_heading(problem: Any, path: ReferencePath) -> None:
                       "along the lane", stacklevel=3)
 
 
+def frame_origin_m(problem: Any) -> np.ndarray:
+    """The point of the file's frame that becomes our origin: the multiple of `FRAME_GRID_M` nearest the
+    planning problem's initial position, (0, 0) for a file whose ego starts within 500 m of its origin."""
+    return np.round(np.asarray(problem.initial_state.position, float) / FRAME_GRID_M) * FRAME_GRID_M
+
+
 def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
     """A CommonRoad XML file as a `Scenario` (module docstring); ValueError naming what cannot be mapped."""
     _require()
@@ -318,8 +330,16 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
     if not problems.planning_problem_dict:
         raise ValueError("the file has no planning problem (the ego's start and goal)")
     problem = problems.planning_problem_dict[min(problems.planning_problem_dict)]
+    origin = frame_origin_m(problem)
+    if np.any(origin != 0.0):  # before anything is read from it: the path fit is conditioned near 0 too
+        cr.translate_rotate(-origin, 0.0)
+        problems.translate_rotate(-origin, 0.0)
     start = np.asarray(problem.initial_state.position, float)
     network = cr.lanelet_network
+    if np.any(origin != 0.0):  # its position index does not follow a translation: built anew
+        from commonroad.scenario.lanelet import LaneletNetwork
+
+        network = LaneletNetwork.create_from_lanelet_network(network)
     found = network.find_lanelet_by_position([start])[0]
     if not found:
         raise ValueError(
@@ -370,6 +390,9 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
     facts = {
         "source": f"CommonRoad {cr.scenario_id} (route lanelets {ids}, path fit within {deviation:.2f} m)"
     }
+    if np.any(origin != 0.0):
+        facts["frame"] = (f"positions are the file's minus ({origin[0]:.0f}, {origin[1]:.0f}) m "
+                          "(re-centred for the float32 kernels; a solution file adds it back)")
     return Scenario(
         name=str(cr.scenario_id),
         description=f"CommonRoad scenario {cr.scenario_id}",
@@ -591,7 +614,9 @@ def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str 
 
     cr, problems = CommonRoadFileReader(str(xml_path)).open()
     problem_id = min(problems.planning_problem_dict)
-    t0_step = int(problems.planning_problem_dict[problem_id].initial_state.time_step)  # the run's t = 0
+    problem = problems.planning_problem_dict[problem_id]
+    t0_step = int(problem.initial_state.time_step)  # the run's t = 0
+    origin = frame_origin_m(problem)  # the run drove in the import's re-centred frame
     t = np.asarray(trace["t_s"], float)
     steps = np.arange(0, int(np.floor(t[-1] / cr.dt + 1e-9)) + 1)
 
@@ -599,8 +624,8 @@ def write_solution(xml_path: str | Path, trace: dict[str, np.ndarray], out: str 
         return np.interp(steps * cr.dt, t, np.asarray(trace[key], float))
 
     x, y, psi, steer = (
-        at("x_m"),
-        at("y_m"),
+        at("x_m") + origin[0],
+        at("y_m") + origin[1],
         np.interp(steps * cr.dt, t, np.unwrap(trace["psi_rad"])),
         at("steer_rad"),
     )

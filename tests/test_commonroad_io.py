@@ -131,6 +131,30 @@ def _write(tmp_path, edit):
     return out
 
 
+def test_a_map_in_utm_coordinates_is_re_centred_and_its_solution_moved_back(tmp_path):
+    from commonroad.common.solution import CommonRoadSolutionReader
+
+    utm = np.array([512300.0, 5403700.0])  # where a real map puts its lanelets
+    near = load_commonroad(_example(tmp_path))
+    far_xml = _write(tmp_path, lambda sc, pp: (sc.translate_rotate(utm, 0.0), pp.translate_rotate(utm, 0.0)))
+    far = load_commonroad(far_xml)
+    shift = utm - [512000.0, 5404000.0]  # the whole kilometres are taken off, the rest stays
+    assert np.allclose(far.path.segments[0, 1:3], shift)  # the path starts at the ego, 300 m from (0, 0)
+    s = np.linspace(0.0, 200.0, 41)  # the file keeps fewer digits far out: the fit moves a bit
+    gap = np.column_stack(far.path.point(s)[:2]) - np.column_stack(near.path.point(s)[:2]) - shift
+    assert np.abs(gap).max() < 0.01
+    for a, b in zip(near.obstacles, far.obstacles, strict=True):
+        for t in (0.0, 2.0, 5.0):
+            assert np.allclose(b.centre(t), a.centre(t) + shift, atol=1e-3), (a.name, t)
+    assert "512000, 5404000" in far.facts["frame"] and "frame" not in near.facts
+    t = np.linspace(0.0, 2.0, 41)
+    trace = {"t_s": t, "x_m": 10 * t, "y_m": 1 + 0 * t, "psi_rad": 0 * t, "vx_mps": 10 + 0 * t,
+             "vy_mps": 0 * t, "r_radps": 0 * t, "steer_rad": 0 * t, "sideslip_rad": 0 * t}
+    states = CommonRoadSolutionReader.open(str(write_solution(far_xml, trace, tmp_path / "sol.xml"))) \
+        .planning_problem_solutions[0].trajectory.state_list
+    assert np.allclose(states[10].position, [512000.0 + 10.0, 5404000.0 + 1.0], atol=1e-6)  # t = 1 s
+
+
 def test_a_shape_we_cannot_represent_is_named(tmp_path):
     from commonroad.geometry.shape import Polygon
     from commonroad.scenario.obstacle import ObstacleType, StaticObstacle
