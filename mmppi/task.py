@@ -76,7 +76,8 @@ class ControllerTask:
                                           self.vehicle, self.limits)
         if dropped:
             self._warn_once("slots", f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} "
-                                     "slots; keeping the most critical by TCPA")
+                                     "slots; keeping the most critical by TCPA (raise it, e.g. --setting "
+                                     f"n_obstacles={dropped + len(obs)})")
         p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights,
                              path=path or self.path, obstacles=obs,
                              v_ref_mps=self.v_ref_mps if v_ref_mps is None else float(v_ref_mps),

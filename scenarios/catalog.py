@@ -174,6 +174,15 @@ def number(gt: float | None = None, ge: float | None = None, le: float | None = 
     return check
 
 
+def integer(ge: int) -> Check:
+    """A whole number (a TOML integer, not bool or float) >= `ge`."""
+    def check(value: Any, where: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < ge:
+            raise _bad(where, value, f"an integer >= {ge}")
+        return value
+    return check
+
+
 def text(value: Any, where: str) -> str:
     if not isinstance(value, str):
         raise _bad(where, value, "a string")
@@ -346,7 +355,8 @@ OBSTACLE = {  # the fields of scenarios.world.Obstacle; OPTIONAL ones take its d
     "vx_mps": Key(number(), OPTIONAL),
     "vy_mps": Key(number(), OPTIONAL),
     "start_s": Key(number(ge=0), OPTIONAL),
-    "radius_m": Key(number(ge=0), OPTIONAL),  # 0: circumscribed circle of the box
+    "radius_m": Key(number(ge=0), OPTIONAL),  # 0: circumscribed circle of the box (of each slice)
+    "circles": Key(integer(ge=1), OPTIONAL),  # controller circles along the box's length
     "track": Key(array_of(row(number(), number(), number(), number(),
                               rule="[t_s, x_m, y_m, heading_rad], finite numbers"), min_len=2,
                           rule="an array of >= 2 [t_s, x_m, y_m, heading_rad] rows, t rising"), OPTIONAL),

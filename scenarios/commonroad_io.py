@@ -553,12 +553,12 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
         notes.append(f"reveal rule {scenario.reveal!r} dropped: obstacles are perceived from the start")
     if scenario.faults.active:
         notes.append(f"faults {scenario.faults.active} dropped (pass them as --fault when running the file)")
-    own = [ob.name for ob in scenario.obstacles  # a box is written as a rectangle: its radius is lost
-           if not ob.length_m == ob.width_m == 2 * ob.radius_m
-           and abs(ob.radius_m - 0.5 * math.hypot(ob.length_m, ob.width_m)) > 1e-9]
+    own = [ob.name for ob in scenario.obstacles  # a box is written as a rectangle: its circles are lost
+           if ob.circles > 1 or (not ob.length_m == ob.width_m == 2 * ob.radius_m
+                                 and abs(ob.radius_m - 0.5 * math.hypot(ob.length_m, ob.width_m)) > 1e-9)]
     if own:
-        notes.append(f"controller circle radius_m of {', '.join(own)} dropped: an import gives the box's "
-                     "circumscribed circle")
+        notes.append(f"controller circles (radius_m, circles) of {', '.join(own)} dropped: an import gives "
+                     "the box's circumscribed circle")
     if abs(scenario.ego_y_m) > 1e-9:
         notes.append(f"the ego starts {scenario.ego_y_m:+.2f} m off the path: an import follows the centre "
                      "of the lane it starts in, not this path")

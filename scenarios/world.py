@@ -38,7 +38,10 @@ class Obstacle:
     vx_mps: float = 0.0
     vy_mps: float = 0.0
     start_s: float = 0.0  # moves from this time on (stands still before)
-    radius_m: float = 0.0  # controller circle; 0 = circumscribed circle of the box
+    radius_m: float = 0.0  # each controller circle's radius; 0 = circumscribed circle of its slice of the box
+    # controller circles along the box's length, each covering 1/circles of it: a long car beside the lane
+    # is no longer one wide circle that reaches into the ego's lane (each takes one obstacle slot)
+    circles: int = 1
     # optional recorded trajectory, rows (t_s, x_m, y_m, heading_rad) with rising t: the obstacle follows it
     # (linear interpolation, held before the first and after the last row) instead of its constant velocity
     track: tuple[tuple[float, float, float, float], ...] = ()
@@ -59,13 +62,17 @@ class Obstacle:
                 raise ValueError(f"Obstacle {self.name!r}: track times must rise strictly")
             track[:, 3] = np.unwrap(track[:, 3])
             object.__setattr__(self, "track", tuple(map(tuple, track.tolist())))
+        if isinstance(self.circles, bool) or not isinstance(self.circles, numbers.Integral) \
+                or self.circles < 1:
+            raise ValueError(f"Obstacle {self.name!r}: circles = {self.circles!r} must be an integer >= 1")
+        object.__setattr__(self, "circles", int(self.circles))
         if not isinstance(self.track_lifetime, bool):
             raise ValueError(f"Obstacle {self.name!r}: track_lifetime = {self.track_lifetime!r} must be true "
                              "or false")
         if self.track_lifetime and not self.track:
             raise ValueError(f"Obstacle {self.name!r}: track_lifetime needs a track")
         for f in fields(self):
-            if f.name in ("name", "track", "track_lifetime"):
+            if f.name in ("name", "track", "track_lifetime", "circles"):
                 continue
             value = getattr(self, f.name)
             # bool is an int subclass, but `x_m = true` is a mistake, not 1 m
@@ -79,7 +86,7 @@ class Obstacle:
             raise ValueError(f"Obstacle {self.name!r}: radius_m = {self.radius_m!r} must be >= 0 "
                              "(0: circumscribed circle)")
         if self.radius_m == 0:
-            object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m, self.width_m))
+            object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m / self.circles, self.width_m))
 
     def present(self, t_s: float) -> bool:
         """Whether the obstacle is in the scene at time t (always, unless `track_lifetime`)."""
@@ -112,6 +119,13 @@ class Obstacle:
             tr = np.asarray(self.track)
             return float(np.interp(t_s, tr[:, 0], tr[:, 3]))
         return self.heading_rad
+
+    def circle_centres(self, t_s: float) -> np.ndarray:
+        """(circles, 2) centres of the controller circles at time t: the box's length cut into equal
+        slices, one circle on each slice's centre."""
+        along = (np.arange(self.circles) + 0.5) / self.circles * self.length_m - 0.5 * self.length_m
+        heading = self.heading(t_s)
+        return self.centre(t_s) + along[:, None] * np.array([math.cos(heading), math.sin(heading)])
 
     def polygon(self, t_s: float) -> np.ndarray:
         """(4, 2) corners of the true shape at time t."""
@@ -200,7 +214,8 @@ class Perception:
         return ttc <= self.reveal_ttc_s
 
     def perceive(self, t_s: float, ego_xy: np.ndarray, psi: float, speed: float) -> np.ndarray:
-        """Rows (n, 5) `(x, y, vx, vy, radius)` of the obstacles perceived at time t (latched)."""
+        """Rows (n, 5) `(x, y, vx, vy, radius)` of the obstacles perceived at time t (latched), one per
+        controller circle (`Obstacle.circles`)."""
         rows = []
         here = [ob for ob in self.obstacles if ob.present(t_s)]
         for ob in here:
@@ -211,7 +226,8 @@ class Perception:
                         self.seen_at_s.setdefault(other.name, t_s)
         for ob in here:
             if ob.name in self.seen_at_s:
-                rows.append([*ob.centre(t_s), *ob.velocity(t_s), ob.radius_m])
+                velocity = ob.velocity(t_s)
+                rows += [[*c, *velocity, ob.radius_m] for c in ob.circle_centres(t_s)]
         return np.array(rows, dtype=float).reshape(-1, 5)
 
 

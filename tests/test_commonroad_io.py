@@ -362,11 +362,12 @@ def test_a_perception_fault_with_road_users_that_come_and_go(tmp_path):
 def test_export_says_what_it_drops(tmp_path):
     ours = catalog.load("dlc-ttc2.0")
     box = dataclasses.replace(ours.obstacles[0], radius_m=3.0)
+    cut = dataclasses.replace(ours.obstacles[1], circles=2, radius_m=0.0)  # its slices' default radius
     from scenarios.faults import Faults
 
-    changed = dataclasses.replace(ours, obstacles=(box, *ours.obstacles[1:]), ego_y_m=0.5,
+    changed = dataclasses.replace(ours, obstacles=(box, cut, *ours.obstacles[2:]), ego_y_m=0.5,
                                   faults=Faults(state_noise=True))
     notes = " | ".join(export_commonroad(changed, tmp_path / "e.xml"))
-    for part in ("faults {'state_noise': True} dropped", f"radius_m of {box.name} dropped",
-                 "+0.50 m off the path"):
+    for part in ("faults {'state_noise': True} dropped",
+                 f"(radius_m, circles) of {box.name}, {cut.name} dropped", "+0.50 m off the path"):
         assert part in notes, notes

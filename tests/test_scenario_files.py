@@ -115,6 +115,9 @@ BAD = [
     ("obstacles[0].radius_m", -0.5, None),
     ("obstacles[0].length_m", 0.0, None),
     ("obstacles[0].start_s", -1.0, None),
+    ("obstacles[0].circles", 0, ("obstacles[0].circles = 0", "an integer >= 1")),
+    ("obstacles[0].circles", 2.5, None),
+    ("obstacles[0].circles", True, None),
     ("obstacles", {"name": "A", "x_m": 1.0, "y_m": 0.0}, ("obstacles = {", "an array of tables")),
     ("road.pieces", [[0.0, 0.0]], ("road.pieces[0] = [0.0, 0.0]", "length_m > 0")),
     ("road.pieces", [[400.0, 0.0], [100.0, NAN]], ("road.pieces[1] = [100.0, nan]",)),
@@ -202,6 +205,13 @@ def test_radius_zero_means_circumscribed_circle(tmp_path):
     assert catalog.load(str(write(tmp_path, d))).obstacles[0].radius_m == pytest.approx(2.5)
 
 
+def test_a_box_cut_into_circles_gets_the_slices_circumscribed_radius(tmp_path):
+    d = copy.deepcopy(BASE)
+    d["obstacles"][0].update(length_m=4.5, width_m=1.8, circles=3)
+    ob = catalog.load(str(write(tmp_path, d))).obstacles[0]
+    assert ob.circles == 3 and ob.radius_m == pytest.approx(math.hypot(0.75, 0.9))
+
+
 def test_obstacle_schema_lists_the_obstacle_fields():
     assert list(catalog.OBSTACLE) == [f.name for f in dataclasses.fields(Obstacle)]
 
@@ -215,6 +225,8 @@ def test_obstacle_schema_lists_the_obstacle_fields():
     ({"start_s": None}, "start_s = None"),
     ({"radius_m": -1.0}, "radius_m = -1.0"),
     ({"width_m": 0.0}, "width_m = 0.0"),
+    ({"circles": 0}, "circles = 0"),
+    ({"circles": 3.0}, "circles = 3.0"),
 ])
 def test_obstacle_checks_its_fields(kwargs, part):
     with pytest.raises(ValueError, match=re.escape(part)) as err:

@@ -112,3 +112,35 @@ def test_occlusion_and_geometry_helpers():
     assert len(per.perceive(0.0, np.array([0.0, 0.0]), 0.0, 10.0)) == 0
     assert len(per.perceive(1.0, np.array([35.0, 0.0]), 0.0, 10.0)) == 1
     assert len(per.perceive(2.0, np.array([0.0, 0.0]), 0.0, 10.0)) == 1  # latched
+
+
+def test_a_long_box_is_perceived_as_circles_along_its_length():
+    car = Obstacle("car", 10.0, 3.5, length_m=4.5, width_m=1.8, heading_rad=np.pi / 2, vx_mps=1.0, circles=3)
+    rows = Perception([car], reveal="always").perceive(2.0, np.zeros(2), 0.0, 20.0)
+    assert rows.shape == (3, 5)
+    assert np.allclose(rows[:, 0], 12.0) and np.allclose(rows[:, 1], [2.0, 3.5, 5.0])  # along its heading
+    assert np.allclose(rows[:, 2:4], [1.0, 0.0]) and np.allclose(rows[:, 4], np.hypot(0.75, 0.9))
+    one = Perception([Obstacle("car", 10.0, 3.5, length_m=4.5, width_m=1.8)], reveal="always")
+    assert one.perceive(0.0, np.zeros(2), 0.0, 20.0)[:, 4] == pytest.approx([np.hypot(2.25, 0.9)])
+
+
+def test_a_car_parked_in_the_next_lane_blocks_only_as_one_wide_circle(tmp_path):
+    # its circumscribed circle (2.42 m) reaches 1.1 m past the lane line into the ego's lane: the car stopped
+    # beside it; three circles (1.17 m each) leave the lane free
+    from mmppi.settings import MPPISettings
+    from scenarios.closed_loop import run_closed_loop
+
+    speeds = {}
+    for circles in (1, 3):
+        path = tmp_path / f"parked{circles}.toml"
+        path.write_text(
+            'name = "parked"\nmu = 1.0\nspeed_mps = 20.0\nduration_s = 5.0\ngoal_s_m = 90.0\n'
+            'road = {pieces = [[300.0, 0.0]], left_edge_m = 5.25, right_edge_m = -1.75}\n'
+            'reveal = {kind = "always"}\n'
+            f'obstacles = [{{name = "parked", x_m = 60.0, y_m = 3.5, length_m = 4.5, width_m = 1.8, '
+            f'circles = {circles}}}]\n')
+        res = run_closed_loop(catalog.load(str(path)), "mmppi", samples=256, seed=0,
+                              settings=MPPISettings(samples=256, n_obstacles=3))
+        speeds[circles] = (res.summary["success"], float(np.min(res.trace["vx_mps"])))
+    assert speeds[3][0] and speeds[3][1] > 15.0, speeds
+    assert speeds[1][1] < 5.0, speeds
