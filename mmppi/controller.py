@@ -330,8 +330,9 @@ class MultiModalMPPI(_SamplingController):
                 means["accel"] = longitudinal_mode(x, acceleration_limit_mps2(veh, lim), s.horizon, s.dt_s,
                                                    lim)
             if share["evasive"] > 0:
+                others = np.delete(obstacles, encounter.index, axis=0)  # rows that may block beside it
                 means["evasive"], _ = evasive_mode(x, obstacles[encounter.index], path or self.path, veh, lim,
-                                                   s.horizon, s.dt_s, s.evasive_lateral_share)
+                                                   s.horizon, s.dt_s, s.evasive_lateral_share, others)
         return means
 
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:

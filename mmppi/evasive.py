@@ -9,7 +9,9 @@ friction budget between the lateral and the longitudinal direction:
    unloads the rear axle, and the full remainder would spin the car; it is about -0.3 g at mu = 1).
 2. Side (`plan_swerve`): the lateral offsets (path frame) that clear the obstacle by r_obs + r_ego + D_obs
    on its left and on its right, clipped to the road (edges minus half the body width and D_edge); the
-   side with more free road is taken.
+   side with more free road is taken. Other obstacle rows whose clearance band overlaps the critical one's,
+   along the path and sideways, widen the blocked band (the circles of one long box across the lane, or
+   two cars side by side): the swerve clears all of them.
 3. Lateral profile (`swerve_to`, `lateral_bang_bang`): the path-frame lateral offset is a double
    integrator e'' = a_y, |a_y| <= c a; from the current offset and lateral speed, the time-optimal
    (bang-bang, one switch) profile brings it to the target with zero lateral speed. Time-optimal from any
@@ -86,14 +88,40 @@ def lateral_room_m(path: ReferencePath, veh: VehicleParams, lim: Limits) -> tupl
     return path.right_edge_m + half, path.left_edge_m - half
 
 
-def plan_swerve(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
-                lateral_share: float = 0.8) -> Swerve:
-    """Where to swerve around `obstacle` (row x, y, vx, vy, radius) and how hard (module docstring)."""
+def blocked_band_m(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
+                   others: np.ndarray | None = None) -> tuple[float, float]:
+    """(right, left) lateral offsets [m, path frame at the ego] that clear `obstacle` by r_obs + r_ego +
+    D_obs, widened by every row of `others` whose clearance disc overlaps the band grown so far (their
+    along-path spans overlap the critical row's, their lateral spans touch the band)."""
     xr, yr, phi = (float(v) for v in path.point(float(x[State.THETA])))
-    d_obs = float(np.array([-math.sin(phi), math.cos(phi)]) @ (obstacle[:2] - [xr, yr]))
-    clearance = obstacle[4] + veh.ego_radius_m + lim.safe_dist_obstacle_m
+    tangent, normal = np.array([math.cos(phi), math.sin(phi)]), np.array([-math.sin(phi), math.cos(phi)])
+    margin = veh.ego_radius_m + lim.safe_dist_obstacle_m
+    rows = np.asarray(obstacle, float).reshape(1, 5)
+    if others is not None and len(others):
+        rows = np.vstack([rows, np.asarray(others, float).reshape(-1, 5)])
+    rel = rows[:, :2] - [xr, yr]
+    along, lateral, reach = rel @ tangent, rel @ normal, rows[:, 4] + margin
+    right, left = lateral[0] - reach[0], lateral[0] + reach[0]
+    joined = np.zeros(len(rows), dtype=bool)
+    joined[0] = True
+    grew = True
+    while grew:  # a handful of rows: grow the band until no other row touches it
+        grew = False
+        for i in np.flatnonzero(~joined):
+            beside = abs(along[i] - along[0]) < reach[i] + reach[0]
+            touches = lateral[i] - reach[i] <= left and lateral[i] + reach[i] >= right
+            if beside and touches:
+                right, left = min(right, lateral[i] - reach[i]), max(left, lateral[i] + reach[i])
+                joined[i] = grew = True
+    return float(right), float(left)
+
+
+def plan_swerve(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
+                lateral_share: float = 0.8, others: np.ndarray | None = None) -> Swerve:
+    """Where to swerve around `obstacle` (row x, y, vx, vy, radius) and the rows of `others` that block
+    beside it (`blocked_band_m`), and how hard (module docstring)."""
     lo, hi = lateral_room_m(path, veh, lim)
-    left, right = d_obs + clearance, d_obs - clearance
+    right, left = blocked_band_m(x, obstacle, path, veh, lim, others)
     # free space beside the obstacle on each side; prefer the side with more, if it fits the road
     target = left if hi - left >= right - lo else right
     return swerve_to(x, float(np.clip(target, lo, hi)), path, veh, lim, lateral_share)
@@ -130,9 +158,11 @@ def lateral_speed_profile(swerve: Swerve, times_s: np.ndarray) -> np.ndarray:
 
 
 def evasive_mode(x: np.ndarray, obstacle: np.ndarray, path: ReferencePath, veh: VehicleParams, lim: Limits,
-                 steps: int, dt_s: float, lateral_share: float = 0.8) -> tuple[np.ndarray, Swerve]:
-    """(T, nu) analytical friction-limited swerve around `obstacle` (module docstring) and its plan."""
-    swerve = plan_swerve(x, obstacle, path, veh, lim, lateral_share)
+                 steps: int, dt_s: float, lateral_share: float = 0.8,
+                 others: np.ndarray | None = None) -> tuple[np.ndarray, Swerve]:
+    """(T, nu) analytical friction-limited swerve around `obstacle` and the `others` rows beside it (module
+    docstring) and its plan."""
+    swerve = plan_swerve(x, obstacle, path, veh, lim, lateral_share, others)
     return swerve_inputs(x, swerve, veh, lim, steps, dt_s), swerve
 
 

@@ -75,9 +75,10 @@ class ControllerTask:
         obs, dropped = keep_most_critical(x, self.usable_obstacles(obstacles), self.layout.n_obstacles,
                                           self.vehicle, self.limits)
         if dropped:
-            self._warn_once("slots", f"{dropped + len(obs)} obstacles perceived but the model has {len(obs)} "
+            n = dropped + len(obs)
+            self._warn_once("slots", f"{n} obstacle rows (circles) perceived but the model has {len(obs)} "
                                      "slots; keeping the most critical by TCPA (raise it, e.g. --setting "
-                                     f"n_obstacles={dropped + len(obs)})")
+                                     f"n_obstacles={n})")
         p = self.layout.pack(vehicle=self.vehicle, limits=self.limits, weights=self.weights,
                              path=path or self.path, obstacles=obs,
                              v_ref_mps=self.v_ref_mps if v_ref_mps is None else float(v_ref_mps),

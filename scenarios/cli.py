@@ -79,19 +79,26 @@ def _folder_name(scenario: str) -> str:
     return Path(scenario).stem if scenario.lower().endswith((".toml", ".xml")) else scenario
 
 
-def _check_path_slots(scenario, controllers, mppi, nlp) -> None:
+def _check_slots(scenario, controllers, mppi, nlp) -> None:
     """The controllers' path-segment slots hold the scenario's road (else every step would fail into the
-    braking fallback); `mppi` / `nlp`: their settings, or None for the defaults."""
+    braking fallback), and their obstacle slots every circle of an obstacle cut into several (else the
+    slot ranking could keep two circles of one car and drop another road user); `mppi` / `nlp`: their
+    settings, or None for the defaults."""
     from mmppi.settings import ControllerSettings
 
-    n = len(scenario.path.segments)
+    pieces = len(scenario.path.segments)
+    circles = sum(ob.circles for ob in scenario.obstacles)
+    cut = any(ob.circles > 1 for ob in scenario.obstacles)
     for controller in controllers:
-        settings, how = ((nlp, "n_path_segments = N in the [nlp] table of --nlp-settings FILE")
-                         if controller == "nlp" else (mppi, f"--setting n_path_segments={n}"))
-        slots = getattr(settings, "n_path_segments", ControllerSettings().n_path_segments)
-        if n > slots:
-            raise ValueError(f"{scenario.name}: the road has {n} pieces but {controller} has "
-                             f"n_path_segments = {slots} slots ({how})")
+        settings = nlp if controller == "nlp" else mppi
+        for name, need, what in (("n_path_segments", pieces, "the road has {n} pieces"),
+                                 ("n_obstacles", circles if cut else 0, "the obstacles have {n} circles")):
+            slots = getattr(settings, name, getattr(ControllerSettings(), name))
+            if need > slots:
+                how = (f"{name} = N in the [nlp] table of --nlp-settings FILE" if controller == "nlp"
+                       else f"--setting {name}={need}")
+                raise ValueError(f"{scenario.name}: {what.format(n=need)} but {controller} has "
+                                 f"{name} = {slots} slots ({how})")
 
 
 def _check_seed(args: argparse.Namespace) -> None:
@@ -110,7 +117,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
     faults = _faults(args.fault, args.mu)
-    _check_path_slots(scenario, [args.controller], mppi, nlp)
+    _check_slots(scenario, [args.controller], mppi, nlp)
     for note in unread_settings(args.controller, overrides, _command_line_settings(args)):
         log.warning(f"note: {note}")
     out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}/{args.controller}")
@@ -263,7 +270,7 @@ def _check_runs(scenarios, controllers, overrides: dict[str, object], nlp, backe
     mppi = mppi_settings(overrides, backend, samples, 0) if any(c != "nlp" for c in controllers) else None
     _check_periods(mppi, nlp if "nlp" in controllers else None)
     for name in scenarios:
-        _check_path_slots(catalog.load(name), controllers, mppi, nlp)
+        _check_slots(catalog.load(name), controllers, mppi, nlp)
     for note in unread_settings(controllers, overrides, command_line):
         log.warning(f"note: {note}")
 
@@ -403,7 +410,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     user = _user_files(args)
     mppi, nlp, overrides = _settings_for(args, user, sampling=any(c != "nlp" for c in controllers))
     faults = _faults(args.fault, args.mu)
-    _check_path_slots(scenario, controllers, mppi, nlp)
+    _check_slots(scenario, controllers, mppi, nlp)
     out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}")
     compare(args.scenario, controllers, out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,

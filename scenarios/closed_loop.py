@@ -417,8 +417,8 @@ def _faulty(perception: Any, rows: np.ndarray, t_s: float, faults: Faults, contr
     """The perceived rows minus those a perception fault hides at time t (late reveal, dropout)."""
     if not (faults.reveal_delay_s or faults.dropout_s) or not len(rows):
         return rows
-    seen = [ob.name for ob in perception.obstacles  # the rows' order (`Perception.perceive`)
-            if ob.present(t_s) and ob.name in perception.seen_at_s]
+    seen = [ob.name for ob in perception.obstacles  # the rows' order (`Perception.perceive`): one per circle
+            if ob.present(t_s) and ob.name in perception.seen_at_s for _ in range(ob.circles)]
     keep = []
     for row, name in zip(rows, seen, strict=True):
         age = t_s - perception.seen_at_s[name]

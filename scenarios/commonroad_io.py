@@ -314,7 +314,7 @@ def _check_heading(problem: Any, path: ReferencePath) -> None:
 def frame_origin_m(problem: Any) -> np.ndarray:
     """The point of the file's frame that becomes our origin: the multiple of `FRAME_GRID_M` nearest the
     planning problem's initial position, (0, 0) for a file whose ego starts within 500 m of its origin."""
-    return np.round(np.asarray(problem.initial_state.position, float) / FRAME_GRID_M) * FRAME_GRID_M
+    return np.round(np.asarray(problem.initial_state.position, float) / FRAME_GRID_M) * FRAME_GRID_M + 0.0
 
 
 def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
@@ -344,7 +344,7 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
     if not found:
         raise ValueError(
             f"planning problem {problem.planning_problem_id}: the initial position "
-            f"{start.tolist()} lies on no lanelet"
+            f"{(start + origin).tolist()} lies on no lanelet"
         )
     goal_ids = {i for ids in (problem.goal.lanelets_of_goal_position or {}).values() for i in ids}
     route = _route(network, found[0], goal_ids)
@@ -544,17 +544,22 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
     notes.insert(0, f"friction mu = {scenario.mu} (CommonRoad has none: pass --mu when running the file)")
     holding = next(i for i in range(lanes) if bounds[i] <= 0.0 <= bounds[i + 1])
     moved = 0.5 * (bounds[holding] + bounds[holding + 1])
-    if abs(moved) > 1e-9:
+    if abs(moved) >= 0.005:  # an imported road's edges are a few 1e-5 m off the lanes: not worth a note
         notes.append(f"the road is too narrow for a {LANE_WIDTH_M} m lane centred on the path: the path's "
                      f"lane centre, which an import follows, is {moved:+.2f} m off the path")
     if scenario.occluders:
         notes.append(f"{len(scenario.occluders)} occluder(s) dropped (CommonRoad has no occlusion)")
+    if "frame" in scenario.facts:
+        notes.append(f"positions written in the import's re-centred frame, not the original file's: "
+                     f"{scenario.facts['frame']}")
+    if scenario.facts:
+        notes.append(f"facts {sorted(scenario.facts)} dropped (CommonRoad has no place for them)")
     if scenario.reveal != "always":
         notes.append(f"reveal rule {scenario.reveal!r} dropped: obstacles are perceived from the start")
     if scenario.faults.active:
         notes.append(f"faults {scenario.faults.active} dropped (pass them as --fault when running the file)")
     own = [ob.name for ob in scenario.obstacles  # a box is written as a rectangle: its circles are lost
-           if ob.circles > 1 or (not ob.length_m == ob.width_m == 2 * ob.radius_m
+           if ob.circles > 1 or (ob.radius_m and not ob.length_m == ob.width_m == 2 * ob.radius_m
                                  and abs(ob.radius_m - 0.5 * math.hypot(ob.length_m, ob.width_m)) > 1e-9)]
     if own:
         notes.append(f"controller circles (radius_m, circles) of {', '.join(own)} dropped: an import gives "

@@ -52,7 +52,7 @@ def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> Non
         poly = ob.polygon(t_s)
         ax.fill(poly[:, 0], poly[:, 1], color="tab:gray" if seen else "0.85", alpha=0.9, zorder=3)
         for c in ob.circle_centres(t_s):
-            ax.add_patch(mp.Circle(c, ob.radius_m, fill=False, ls=":", color="k", lw=0.8, zorder=3))
+            ax.add_patch(mp.Circle(c, ob.circle_radius_m, fill=False, ls=":", color="k", lw=0.8, zorder=3))
 
 
 def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[int]:

@@ -38,7 +38,7 @@ class Obstacle:
     vx_mps: float = 0.0
     vy_mps: float = 0.0
     start_s: float = 0.0  # moves from this time on (stands still before)
-    radius_m: float = 0.0  # each controller circle's radius; 0 = circumscribed circle of its slice of the box
+    radius_m: float = 0.0  # each controller circle's radius as given; 0: `circle_radius_m` circumscribes
     # controller circles along the box's length, each covering 1/circles of it: a long car beside the lane
     # is no longer one wide circle that reaches into the ego's lane (each takes one obstacle slot)
     circles: int = 1
@@ -85,8 +85,6 @@ class Obstacle:
         if self.radius_m < 0:
             raise ValueError(f"Obstacle {self.name!r}: radius_m = {self.radius_m!r} must be >= 0 "
                              "(0: circumscribed circle)")
-        if self.radius_m == 0:
-            object.__setattr__(self, "radius_m", 0.5 * math.hypot(self.length_m / self.circles, self.width_m))
 
     def present(self, t_s: float) -> bool:
         """Whether the obstacle is in the scene at time t (always, unless `track_lifetime`)."""
@@ -119,6 +117,13 @@ class Obstacle:
             tr = np.asarray(self.track)
             return float(np.interp(t_s, tr[:, 0], tr[:, 3]))
         return self.heading_rad
+
+    @property
+    def circle_radius_m(self) -> float:
+        """Each controller circle's radius: `radius_m`, or where that is 0 the circle around one slice of the
+        box (length / circles x width). Derived, not stored, so `dataclasses.replace(ob, circles=3)` gets
+        the slices' radius."""
+        return self.radius_m or 0.5 * math.hypot(self.length_m / self.circles, self.width_m)
 
     def circle_centres(self, t_s: float) -> np.ndarray:
         """(circles, 2) centres of the controller circles at time t: the box's length cut into equal
@@ -227,7 +232,7 @@ class Perception:
         for ob in here:
             if ob.name in self.seen_at_s:
                 velocity = ob.velocity(t_s)
-                rows += [[*c, *velocity, ob.radius_m] for c in ob.circle_centres(t_s)]
+                rows += [[*c, *velocity, ob.circle_radius_m] for c in ob.circle_centres(t_s)]
         return np.array(rows, dtype=float).reshape(-1, 5)
 
 

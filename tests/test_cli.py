@@ -120,14 +120,32 @@ def test_path_slots_are_checked_per_controller_against_its_own_settings():
     from mmppi.nlp import NLPSettings
     from mmppi.settings import MPPISettings
     from scenarios import catalog
-    from scenarios.cli import _check_path_slots
+    from scenarios.cli import _check_slots
 
     curve = catalog.load("curve")  # 3 pieces
-    _check_path_slots(curve, ["mmppi", "nlp"], None, None)  # the defaults (4) hold it
-    _check_path_slots(curve, ["mmppi"], MPPISettings(n_path_segments=3), NLPSettings(n_path_segments=2))
+    _check_slots(curve, ["mmppi", "nlp"], None, None)  # the defaults (4) hold it
+    _check_slots(curve, ["mmppi"], MPPISettings(n_path_segments=3), NLPSettings(n_path_segments=2))
     with pytest.raises(ValueError, match=r"nlp has n_path_segments = 2 .*\[nlp\] table of --nlp-settings"):
-        _check_path_slots(curve, ["mppi", "nlp"], MPPISettings(n_path_segments=3),
+        _check_slots(curve, ["mppi", "nlp"], MPPISettings(n_path_segments=3),
                           NLPSettings(n_path_segments=2))
+
+
+def test_an_obstacle_cut_into_circles_needs_a_slot_for_each():
+    import dataclasses
+
+    from mmppi.settings import MPPISettings
+    from scenarios import catalog
+    from scenarios.cli import _check_slots
+    from scenarios.world import Obstacle
+
+    base = catalog.load("dlc-ttc2.0")
+    three = [Obstacle(f"o{i}", 50.0 + 10 * i, 3.5) for i in range(3)]
+    _check_slots(dataclasses.replace(base, obstacles=tuple(three)), ["mmppi"], None, None)  # ranked, as ever
+    car = Obstacle("car", 60.0, 3.5, length_m=4.5, width_m=1.8, circles=3)
+    cut = dataclasses.replace(base, obstacles=(car,))
+    with pytest.raises(ValueError, match=r"3 circles but mmppi has n_obstacles = 2 .*--setting n_obstacl"):
+        _check_slots(cut, ["mmppi"], None, None)
+    _check_slots(cut, ["mmppi"], MPPISettings(n_obstacles=3), None)
 
 
 def test_a_belief_only_friction_fault_goes_with_mu():

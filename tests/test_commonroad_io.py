@@ -147,6 +147,12 @@ def test_a_map_in_utm_coordinates_is_re_centred_and_its_solution_moved_back(tmp_
         for t in (0.0, 2.0, 5.0):
             assert np.allclose(b.centre(t), a.centre(t) + shift, atol=1e-3), (a.name, t)
     assert "512000, 5404000" in far.facts["frame"] and "frame" not in near.facts
+    notes = " | ".join(export_commonroad(far, tmp_path / "back.xml"))
+    assert "re-centred frame" in notes and "512000, 5404000" in notes
+    off = _write(tmp_path, lambda sc, pp: (sc.translate_rotate(utm, 0.0),
+                                           pp.translate_rotate(utm + [0.0, 40.0], 0.0)))
+    with pytest.raises(ValueError, match=r"initial position \[512300.0, 5403740.0\] lies on no lanelet"):
+        load_commonroad(off)  # the file's own coordinates, not the re-centred ones
     t = np.linspace(0.0, 2.0, 41)
     trace = {"t_s": t, "x_m": 10 * t, "y_m": 1 + 0 * t, "psi_rad": 0 * t, "vx_mps": 10 + 0 * t,
              "vy_mps": 0 * t, "r_radps": 0 * t, "steer_rad": 0 * t, "sideslip_rad": 0 * t}
@@ -362,7 +368,7 @@ def test_a_perception_fault_with_road_users_that_come_and_go(tmp_path):
 def test_export_says_what_it_drops(tmp_path):
     ours = catalog.load("dlc-ttc2.0")
     box = dataclasses.replace(ours.obstacles[0], radius_m=3.0)
-    cut = dataclasses.replace(ours.obstacles[1], circles=2, radius_m=0.0)  # its slices' default radius
+    cut = dataclasses.replace(ours.obstacles[1], circles=2)
     from scenarios.faults import Faults
 
     changed = dataclasses.replace(ours, obstacles=(box, cut, *ours.obstacles[2:]), ego_y_m=0.5,

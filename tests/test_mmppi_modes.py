@@ -110,6 +110,21 @@ def test_swerve_side_and_shape():
     assert braking_limit_mps2(VEH, LIM, s.lateral_accel_mps2) > braking_limit_mps2(VEH, LIM)
 
 
+def test_the_swerve_clears_every_row_that_blocks_beside_the_critical_one():
+    # a box across the lane as three circles (y = -0.5, 1.0, 2.5): around the middle one alone the swerve
+    # would aim into the box; the rows beside it widen the band it clears. A row far ahead does not.
+    path = ReferencePath.straight(left_edge_m=8.75, right_edge_m=-8.75)
+    x, r = ego(25.0), 1.17
+    rows = np.array([[40.0, y, 0.0, 0.0, r] for y in (-0.5, 1.0, 2.5)])
+    reach = r + VEH.ego_radius_m + LIM.safe_dist_obstacle_m
+    alone = plan_swerve(x, rows[1], path, VEH, LIM)
+    assert -0.5 - reach < alone.lateral_shift_m < 2.5 + reach  # inside the band of the whole box
+    s = plan_swerve(x, rows[1], path, VEH, LIM, others=rows[[0, 2]])
+    assert s.lateral_shift_m >= 2.5 + reach - 1e-9 or s.lateral_shift_m <= -0.5 - reach + 1e-9
+    far = np.array([[80.0, 2.5, 0.0, 0.0, r]])
+    assert plan_swerve(x, rows[1], path, VEH, LIM, others=far).lateral_shift_m == alone.lateral_shift_m
+
+
 def test_evasive_mean_within_limits_and_moves_sideways():
     path = ReferencePath.straight()
     x0 = ego(25.0)

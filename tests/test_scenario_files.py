@@ -202,14 +202,15 @@ def test_minimal_file_takes_the_documented_defaults(tmp_path):
 def test_radius_zero_means_circumscribed_circle(tmp_path):
     d = copy.deepcopy(BASE)
     d["obstacles"][0].update(radius_m=0.0, length_m=3.0, width_m=4.0)
-    assert catalog.load(str(write(tmp_path, d))).obstacles[0].radius_m == pytest.approx(2.5)
+    assert catalog.load(str(write(tmp_path, d))).obstacles[0].circle_radius_m == pytest.approx(2.5)
 
 
 def test_a_box_cut_into_circles_gets_the_slices_circumscribed_radius(tmp_path):
     d = copy.deepcopy(BASE)
     d["obstacles"][0].update(length_m=4.5, width_m=1.8, circles=3)
     ob = catalog.load(str(write(tmp_path, d))).obstacles[0]
-    assert ob.circles == 3 and ob.radius_m == pytest.approx(math.hypot(0.75, 0.9))
+    assert ob.circles == 3 and ob.circle_radius_m == pytest.approx(math.hypot(0.75, 0.9))
+    assert dataclasses.replace(ob, circles=1).circle_radius_m == pytest.approx(math.hypot(2.25, 0.9))
 
 
 def test_obstacle_schema_lists_the_obstacle_fields():

@@ -124,9 +124,21 @@ def test_a_long_box_is_perceived_as_circles_along_its_length():
     assert one.perceive(0.0, np.zeros(2), 0.0, 20.0)[:, 4] == pytest.approx([np.hypot(2.25, 0.9)])
 
 
+def test_a_perception_fault_hides_every_circle_of_an_obstacle():
+    from scenarios.closed_loop import _faulty
+    from scenarios.faults import Faults
+
+    car = Obstacle("car", 60.0, 3.5, length_m=4.5, width_m=1.8, circles=3)
+    seen = Perception([car, Obstacle("cone", 80.0, 0.0)], reveal="always")
+    rows = seen.perceive(0.0, np.zeros(2), 0.0, 20.0)
+    seen.seen_at_s["cone"] = -1.0  # seen a second ago: past the delay
+    kept = _faulty(seen, rows, 0.0, Faults(reveal_delay_s=0.5), 0.05)  # one row per obstacle raised here
+    assert len(rows) == 4 and np.allclose(kept, rows[3:])
+
+
 def test_a_car_parked_in_the_next_lane_blocks_only_as_one_wide_circle(tmp_path):
-    # its circumscribed circle (2.42 m) reaches 1.1 m past the lane line into the ego's lane: the car stopped
-    # beside it; three circles (1.17 m each) leave the lane free
+    # its circumscribed circle (2.42 m) reaches y = 1.08 m, 0.67 m past the lane line (1.75 m) into the
+    # ego's lane: the car stopped beside it; three circles (1.17 m each) leave the lane free
     from mmppi.settings import MPPISettings
     from scenarios.closed_loop import run_closed_loop
 
