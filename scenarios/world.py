@@ -103,14 +103,22 @@ class Obstacle:
         moving = max(t_s - self.start_s, 0.0)
         return np.array([self.x_m + self.vx_mps * moving, self.y_m + self.vy_mps * moving])
 
+    def _track_slope(self, t_s: float) -> np.ndarray:
+        """d/dt of the track's (x, y, heading) on the interpolated segment at t; 0 outside the recording."""
+        tr = np.asarray(self.track)
+        if not tr[0, 0] <= t_s < tr[-1, 0]:
+            return np.zeros(3)
+        i = int(np.searchsorted(tr[:, 0], t_s, side="right")) - 1
+        return (tr[i + 1, 1:] - tr[i, 1:]) / (tr[i + 1, 0] - tr[i, 0])
+
     def velocity(self, t_s: float) -> np.ndarray:
         if self.track:  # the slope of the interpolated segment; zero outside the recording
-            tr = np.asarray(self.track)
-            if not tr[0, 0] <= t_s < tr[-1, 0]:
-                return np.zeros(2)
-            i = int(np.searchsorted(tr[:, 0], t_s, side="right")) - 1
-            return (tr[i + 1, 1:3] - tr[i, 1:3]) / (tr[i + 1, 0] - tr[i, 0])
+            return self._track_slope(t_s)[:2]
         return np.array([self.vx_mps, self.vy_mps]) if t_s >= self.start_s else np.zeros(2)
+
+    def yaw_rate(self, t_s: float) -> float:
+        """Heading rate [rad/s]: a track's slope, else 0 (a constant-velocity box keeps its heading)."""
+        return float(self._track_slope(t_s)[2]) if self.track else 0.0
 
     def heading(self, t_s: float) -> float:
         if self.track:
@@ -125,12 +133,22 @@ class Obstacle:
         the slices' radius."""
         return self.radius_m or 0.5 * math.hypot(self.length_m / self.circles, self.width_m)
 
+    def _circle_offsets(self, t_s: float) -> np.ndarray:
+        """(circles, 2) controller circle centres relative to the box centre at time t."""
+        along = (np.arange(self.circles) + 0.5) / self.circles * self.length_m - 0.5 * self.length_m
+        heading = self.heading(t_s)
+        return along[:, None] * np.array([math.cos(heading), math.sin(heading)])
+
     def circle_centres(self, t_s: float) -> np.ndarray:
         """(circles, 2) centres of the controller circles at time t: the box's length cut into equal
         slices, one circle on each slice's centre."""
-        along = (np.arange(self.circles) + 0.5) / self.circles * self.length_m - 0.5 * self.length_m
-        heading = self.heading(t_s)
-        return self.centre(t_s) + along[:, None] * np.array([math.cos(heading), math.sin(heading)])
+        return self.centre(t_s) + self._circle_offsets(t_s)
+
+    def circle_velocities(self, t_s: float) -> np.ndarray:
+        """(circles, 2) velocities of the circle centres: the box's, plus its yaw rate x the offset (the
+        ends of a turning car move sideways)."""
+        offsets = self._circle_offsets(t_s)
+        return self.velocity(t_s) + self.yaw_rate(t_s) * np.stack([-offsets[:, 1], offsets[:, 0]], axis=1)
 
     def polygon(self, t_s: float) -> np.ndarray:
         """(4, 2) corners of the true shape at time t."""
@@ -231,8 +249,8 @@ class Perception:
                         self.seen_at_s.setdefault(other.name, t_s)
         for ob in here:
             if ob.name in self.seen_at_s:
-                velocity = ob.velocity(t_s)
-                rows += [[*c, *velocity, ob.circle_radius_m] for c in ob.circle_centres(t_s)]
+                rows += [[*c, *v, ob.circle_radius_m]
+                         for c, v in zip(ob.circle_centres(t_s), ob.circle_velocities(t_s), strict=True)]
         return np.array(rows, dtype=float).reshape(-1, 5)
 
 

@@ -124,6 +124,19 @@ def test_a_long_box_is_perceived_as_circles_along_its_length():
     assert one.perceive(0.0, np.zeros(2), 0.0, 20.0)[:, 4] == pytest.approx([np.hypot(2.25, 0.9)])
 
 
+def test_the_circles_of_a_turning_car_move_with_its_yaw_rate():
+    # a 4.5 m car turning at 0.5 rad/s while it drives at 10 m/s along x: its front circle moves left, its
+    # rear circle right, by 0.5 rad/s x 1.5 m
+    car = Obstacle("car", 0.0, 0.0, length_m=4.5, width_m=1.8, circles=3,
+                   track=((0.0, 0.0, 0.0, 0.0), (2.0, 20.0, 0.0, 1.0)))
+    v = car.circle_velocities(0.0)
+    assert np.allclose(v, [[10.0, -0.75], [10.0, 0.0], [10.0, 0.75]])
+    dt = 1e-4  # they are the circles' own motion
+    assert np.allclose((car.circle_centres(dt) - car.circle_centres(0.0)) / dt, v, atol=1e-3)
+    rows = Perception([car], reveal="always").perceive(0.0, np.zeros(2), 0.0, 20.0)
+    assert np.allclose(rows[:, 2:4], v)
+
+
 def test_a_perception_fault_hides_every_circle_of_an_obstacle():
     from scenarios.closed_loop import _faulty
     from scenarios.faults import Faults
