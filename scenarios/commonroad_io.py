@@ -331,15 +331,16 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
         raise ValueError("the file has no planning problem (the ego's start and goal)")
     problem = problems.planning_problem_dict[min(problems.planning_problem_dict)]
     origin = frame_origin_m(problem)
-    if np.any(origin != 0.0):  # before anything is read from it: the path fit is conditioned near 0 too
-        cr.translate_rotate(-origin, 0.0)
-        problems.translate_rotate(-origin, 0.0)
-    start = np.asarray(problem.initial_state.position, float)
+    recentred = bool(np.any(origin != 0.0))
     network = cr.lanelet_network
-    if np.any(origin != 0.0):  # its position index does not follow a translation: built anew
+    if recentred:  # before anything is read from it: the path fit is conditioned near 0 too
         from commonroad.scenario.lanelet import LaneletNetwork
 
-        network = LaneletNetwork.create_from_lanelet_network(network)
+        cr.translate_rotate(-origin, 0.0)
+        problems.translate_rotate(-origin, 0.0)
+        # the network's position index does not follow a translation: built anew
+        network = LaneletNetwork.create_from_lanelet_network(cr.lanelet_network)
+    start = np.asarray(problem.initial_state.position, float)
     found = network.find_lanelet_by_position([start])[0]
     if not found:
         raise ValueError(
@@ -390,7 +391,7 @@ def load_commonroad(path: str | Path, mu: float = 1.0) -> Scenario:
     facts = {
         "source": f"CommonRoad {cr.scenario_id} (route lanelets {ids}, path fit within {deviation:.2f} m)"
     }
-    if np.any(origin != 0.0):
+    if recentred:
         facts["frame"] = (f"positions are the file's minus ({origin[0]:.0f}, {origin[1]:.0f}) m "
                           "(re-centred for the float32 kernels; a solution file adds it back)")
     return Scenario(
