@@ -149,22 +149,21 @@ def test_a_perception_fault_hides_every_circle_of_an_obstacle():
     assert len(rows) == 4 and np.allclose(kept, rows[3:])
 
 
-def test_a_car_parked_in_the_next_lane_blocks_only_as_one_wide_circle(tmp_path):
+def test_a_car_parked_in_the_next_lane_blocks_only_as_one_wide_circle():
     # its circumscribed circle (2.42 m) reaches y = 1.08 m, 0.67 m past the lane line (1.75 m) into the
     # ego's lane: the car stopped beside it; three circles (1.17 m each) leave the lane free
+    import dataclasses
+    from pathlib import Path
+
     from mmppi.settings import MPPISettings
     from scenarios.closed_loop import run_closed_loop
 
+    three = catalog.load(str(Path(__file__).parents[1] / "examples" / "parked_beside.toml"))
+    one = dataclasses.replace(three, obstacles=tuple(dataclasses.replace(o, circles=1)
+                                                     for o in three.obstacles))
     speeds = {}
-    for circles in (1, 3):
-        path = tmp_path / f"parked{circles}.toml"
-        path.write_text(
-            'name = "parked"\nmu = 1.0\nspeed_mps = 20.0\nduration_s = 5.0\ngoal_s_m = 90.0\n'
-            'road = {pieces = [[300.0, 0.0]], left_edge_m = 5.25, right_edge_m = -1.75}\n'
-            'reveal = {kind = "always"}\n'
-            f'obstacles = [{{name = "parked", x_m = 60.0, y_m = 3.5, length_m = 4.5, width_m = 1.8, '
-            f'circles = {circles}}}]\n')
-        res = run_closed_loop(catalog.load(str(path)), "mmppi", samples=256, seed=0,
+    for circles, scenario in ((1, one), (3, three)):
+        res = run_closed_loop(scenario, "mmppi", samples=256, seed=0,
                               settings=MPPISettings(samples=256, n_obstacles=3))
         speeds[circles] = (res.summary["success"], float(np.min(res.trace["vx_mps"])))
     assert speeds[3][0] and speeds[3][1] > 15.0, speeds
