@@ -47,7 +47,7 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
     import matplotlib.pyplot as plt
     from matplotlib import animation
 
-    from scenarios.figures import CONTROLLER_COLOURS, MODE_COLOURS, draw_road
+    from scenarios.figures import CONTROLLER_COLOURS, MODE_COLOURS, draw_road, drawn_road_m, road_centre_y
     from scenarios.prediction_params import prediction_vehicle
     from scenarios.world import body_corners_world
 
@@ -80,9 +80,8 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
     ax = fig.add_axes((0.06, 0.42, 0.92, 0.52))
     ax_v = fig.add_axes((0.06, 0.08, 0.42, 0.26))
     ax_w = fig.add_axes((0.56, 0.08, 0.42, 0.26))
-    x_hi = float(np.nanmax(plans[:, :, 0])) + 10
-    draw_road(ax, scen, s_max=x_hi + 20)
-    y_mid = 0.5 * (scen.path.left_edge_m + scen.path.right_edge_m)
+    s_road = drawn_road_m(tr)
+    draw_road(ax, scen, s_max=s_road)
     colour = CONTROLLER_COLOURS.get(summary["controller"], "k")
     ax_v.plot(t, tr["vx_mps"] * 3.6, color="0.8")
     ax_v.set(xlabel="t [s]", ylabel="speed [km/h]", xlim=(t[0], t[-1]))
@@ -120,6 +119,7 @@ def animate_run(run_dir: Path, scenario: str | None = None, fps: float = 10.0, e
         corners = corners[np.argsort(np.arctan2(d[:, 1], d[:, 0]))]  # polygon order, not the corner list's
         dynamic.extend(ax.fill(corners[:, 0], corners[:, 1], color=colour, zorder=4))
         ax.set_xlim(x[k] - 25, x[k] + 75)
+        y_mid = road_centre_y(scen, float(x[k]), float(y[k]), s_road)
         ax.set_ylim(y_mid - 9, y_mid + 9)
         ax.set_title(f"{summary['scenario']} - {summary['controller']}   t = {t[k]:.2f} s   "
                      f"v = {tr['vx_mps'][k] * 3.6:.0f} km/h   mode: {tr.get('selected', ['?'] * len(t))[k]}",

@@ -95,8 +95,8 @@ def _check_slots(scenario, controllers, mppi, nlp) -> None:
                                  ("n_obstacles", circles if cut else 0, "the obstacles have {n} circles")):
             slots = getattr(settings, name, getattr(ControllerSettings(), name))
             if need > slots:
-                how = (f"{name} = N in the [nlp] table of --nlp-settings FILE" if controller == "nlp"
-                       else f"--setting {name}={need}")
+                how = f"--setting {name}={need}" + (f", or {name} = {need} in the [nlp] table of --settings "
+                                                     "or --nlp-settings FILE" if controller == "nlp" else "")
                 raise ValueError(f"{scenario.name}: {what.format(n=need)} but {controller} has "
                                  f"{name} = {slots} slots ({how})")
 

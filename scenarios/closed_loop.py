@@ -450,6 +450,8 @@ def _summary(scenario: Scenario, controller: str, backend: str, seed: int, sampl
     return {
         # the controller's own settings where it has them (a --settings file may set backend and samples)
         "scenario": scenario.name, "controller": controller,
+        # a re-centred CommonRoad map: the trace's positions are the file's minus this shift
+        **({"frame": scenario.facts["frame"]} if "frame" in scenario.facts else {}),
         "backend": getattr(ctl.settings, "backend", backend), "seed": getattr(ctl.settings, "seed", seed),
         "samples": getattr(ctl.settings, "samples", samples), "horizon": ctl.settings.horizon,
         "mu": scenario.mu,

@@ -43,6 +43,23 @@ def draw_road(ax, scenario: Scenario, s_max: float) -> None:
         ax.fill(poly[:, 0], poly[:, 1], color="0.55", alpha=0.8, lw=0)
 
 
+def drawn_road_m(trace: dict[str, np.ndarray], ahead_m: float = 120.0) -> float:
+    """How much of the path to draw [m]: as far as the car came (its path position theta) plus the plans'
+    reach (`ahead_m`: 2.5 s at 48 m/s); the driven distance where a trace has no theta."""
+    if "theta_m" in trace:
+        return float(np.nanmax(trace["theta_m"])) + ahead_m
+    return float(np.sum(np.hypot(np.diff(trace["x_m"]), np.diff(trace["y_m"])))) + ahead_m
+
+
+def road_centre_y(scenario: Scenario, x_m: float, y_m: float, s_max: float) -> float:
+    """Y [m] of the road's centre line (midway between the edges) nearest the point (x, y): where a view of
+    the car centres. A road anywhere in the world (a re-centred CommonRoad map starts hundreds of metres
+    from y = 0), not only one along y = 0."""
+    path = scenario.path
+    cx, cy = path.edge_polyline(np.linspace(0.0, s_max, 1000), 0.5 * (path.left_edge_m + path.right_edge_m))
+    return float(cy[int(np.argmin((cx - x_m) ** 2 + (cy - y_m) ** 2))])
+
+
 def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> None:
     import matplotlib.patches as mp
 
@@ -80,9 +97,15 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
     fig, axes = plt.subplots(len(steps), 1, figsize=(12, 2.6 * len(steps)), squeeze=False)
     x_all = np.concatenate([tr["x_m"], result.plans_xy[:, :, 0].ravel()])
     x_lo, x_hi = float(np.nanmin(x_all)) - 5, float(np.nanmax(x_all)) + 5
+    # the whole of an obstacle that reaches into that range (a truck the car stopped short of)
+    near = [ob.polygon(tr["t_s"][k])[:, 0] for k in steps for ob in scenario.obstacles
+            if ob.present(tr["t_s"][k]) and x_lo - 20 < ob.centre(tr["t_s"][k])[0] < x_hi + 20]
+    if near:
+        x_lo, x_hi = min(x_lo, float(np.min(near)) - 2), max(x_hi, float(np.max(near)) + 2)
+    s_road = drawn_road_m(tr)
     for ax, k in zip(axes[:, 0], steps, strict=True):
         t = tr["t_s"][k]
-        draw_road(ax, scenario, s_max=x_hi + 20)
+        draw_road(ax, scenario, s_max=s_road)
         draw_obstacles(ax, scenario, t)
         for xy, m in zip(result.rollouts_xy[k], result.rollout_modes[k], strict=True):
             ax.plot(xy[:, 0], xy[:, 1], color=MODE_COLOURS[MODES[int(m)]], lw=0.5, alpha=0.35)
@@ -92,7 +115,7 @@ def plot_snapshots(result: RunResult, scenario: Scenario, path: Path) -> Path:
         ax.set_title(f"t = {t:.2f} s, v = {tr['vx_mps'][k] * 3.6:.0f} km/h, selected: {result.selected[k]}",
                      fontsize=9)
         ax.set_xlim(x_lo, x_hi)
-        y_mid = 0.5 * (scenario.path.left_edge_m + scenario.path.right_edge_m)
+        y_mid = road_centre_y(scenario, float(tr["x_m"][k]), float(tr["y_m"][k]), s_road)
         ax.set_ylim(y_mid - 9.0, y_mid + 9.0)
         ax.set_ylabel("Y [m]")
     # the rollouts' modes that occur in the drawn steps, then the executed path and the plan
@@ -167,8 +190,7 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
     plt = pyplot()
     fig = plt.figure(figsize=(12, 6.5))
     ax = fig.add_subplot(2, 1, 1)
-    x_hi = max(float(r.trace["x_m"].max()) for r in results) + 10
-    draw_road(ax, scenario, s_max=x_hi + 20)
+    draw_road(ax, scenario, s_max=max(drawn_road_m(r.trace) for r in results))
     t_end = max(float(r.trace["t_s"][-1]) for r in results)
     draw_obstacles(ax, scenario, t_end)
     for res in results:

@@ -443,8 +443,11 @@ def _run_sweep_locked(spec: SweepSpec, out_dir: Path, scheduler: str | None, wor
         row["commit"] = commit
         write_json_atomic(out_dir / "cells" / f"{row['cell_id']}.json", row)
         clear = row["min_clearance_m"]
-        say(f"{_bar(k, len(todo), t0)}  {row['scenario']} {row['controller']} "
-            f"ttc {row['ttc_used_s']} mu {row['mu_used']} seed {row['seed']}: "
+        ttc = row["ttc_used_s"]
+        axes = (f"ttc {ttc} " if ttc is not None else "") + f"mu {row['mu_used']} "
+        if spec.speed_mps:  # the speed only where it is swept (every scenario has one)
+            axes += f"speed {row['speed_used_mps']:g} m/s "
+        say(f"{_bar(k, len(todo), t0)}  {row['scenario']} {row['controller']} {axes}seed {row['seed']}: "
             f"{'success' if row['success'] else 'FAIL'} "
             f"({row['end']}, clearance {'n/a' if clear is None else f'{clear:.2f} m'})")
         if on_result is not None:

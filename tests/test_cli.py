@@ -125,7 +125,8 @@ def test_path_slots_are_checked_per_controller_against_its_own_settings():
     curve = catalog.load("curve")  # 3 pieces
     _check_slots(curve, ["mmppi", "nlp"], None, None)  # the defaults (4) hold it
     _check_slots(curve, ["mmppi"], MPPISettings(n_path_segments=3), NLPSettings(n_path_segments=2))
-    with pytest.raises(ValueError, match=r"nlp has n_path_segments = 2 .*\[nlp\] table of --nlp-settings"):
+    with pytest.raises(ValueError, match=r"nlp has n_path_segments = 2 .*--setting n_path_segments=3, or .*"
+                                         r"\[nlp\] table of --settings or --nlp-settings"):
         _check_slots(curve, ["mppi", "nlp"], MPPISettings(n_path_segments=3),
                           NLPSettings(n_path_segments=2))
 

@@ -153,6 +153,14 @@ def test_a_map_in_utm_coordinates_is_re_centred_and_its_solution_moved_back(tmp_
                                            pp.translate_rotate(utm + [0.0, 40.0], 0.0)))
     with pytest.raises(ValueError, match=r"initial position \[512300.0, 5403740.0\] lies on no lanelet"):
         load_commonroad(off)  # the file's own coordinates, not the re-centred ones
+    from scenarios.closed_loop import run_closed_loop
+    from scenarios.figures import road_centre_y
+
+    short = dataclasses.replace(far, duration_s=1.0)
+    res = run_closed_loop(short, "mppi", samples=64, seed=0)
+    assert res.summary["frame"] == far.facts["frame"]  # the trace's positions say which frame they are in
+    mid = 0.5 * (far.path.left_edge_m + far.path.right_edge_m)  # views centre on the road there, not y = 0
+    assert road_centre_y(far, 310.0, -300.0, 100.0) == pytest.approx(-300.0 + mid, abs=0.1)
     t = np.linspace(0.0, 2.0, 41)
     trace = {"t_s": t, "x_m": 10 * t, "y_m": 1 + 0 * t, "psi_rad": 0 * t, "vx_mps": 10 + 0 * t,
              "vy_mps": 0 * t, "r_radps": 0 * t, "steer_rad": 0 * t, "sideslip_rad": 0 * t}
