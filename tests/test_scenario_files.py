@@ -178,6 +178,17 @@ def test_an_occluder_on_the_road_warns_that_it_is_not_solid(tmp_path):
                                                                     {"polygon": truck}]))))
 
 
+def test_circles_too_small_to_cover_their_box_warn(tmp_path):
+    d = copy.deepcopy(BASE)
+    d["obstacles"][0].update(length_m=4.5, width_m=1.8, circles=3, radius_m=0.5)
+    with pytest.warns(UserWarning, match=r"obstacles\[0\] radius_m = 0.5 with circles = 3.*needs 1.17 m"):
+        catalog.load(str(write(tmp_path, d)))
+    d["obstacles"][0].update(radius_m=1.2)  # covers: no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        catalog.load(str(write(tmp_path, d)))
+
+
 def test_unchanged_copy_loads_like_the_file(tmp_path):
     """The test's TOML writer loses nothing the loader reads."""
     copied, original = catalog.load(str(write(tmp_path, copy.deepcopy(BASE)))), catalog.load(BASE_NAME)
