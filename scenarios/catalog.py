@@ -413,7 +413,7 @@ def _from_dict(d: dict, path: Path) -> Scenario:
     occluders = tuple(np.asarray(o["polygon"], float) for o in t["occluders"])
     length_m = min(t["goal_s_m"], sum(p[0] for p in road["pieces"]))
     for i, ob in enumerate(obstacles):
-        cover = 0.5 * math.hypot(ob.length_m / ob.circles, ob.width_m)  # a circle around one slice
+        cover = ob.slice_radius_m
         if ob.circles > 1 and ob.radius_m and ob.radius_m < cover - 1e-9:  # one circle: as given
             warnings.warn(f"{path}: obstacles[{i}] radius_m = {ob.radius_m:g} with circles = {ob.circles}: "
                           f"the circles do not cover the box (each slice needs {cover:.2f} m; leave radius_m "

@@ -561,7 +561,7 @@ def export_commonroad(scenario: Scenario, out: str | Path) -> list[str]:
         notes.append(f"faults {scenario.faults.active} dropped (pass them as --fault when running the file)")
     own = [ob.name for ob in scenario.obstacles  # a box is written as a rectangle: its circles are lost
            if ob.circles > 1 or (ob.radius_m and not ob.length_m == ob.width_m == 2 * ob.radius_m
-                                 and abs(ob.radius_m - 0.5 * math.hypot(ob.length_m, ob.width_m)) > 1e-9)]
+                                 and abs(ob.radius_m - ob.slice_radius_m) > 1e-9)]
     if own:
         notes.append(f"controller circles (radius_m, circles) of {', '.join(own)} dropped: an import gives "
                      "the box's circumscribed circle")

@@ -127,28 +127,36 @@ class Obstacle:
         return self.heading_rad
 
     @property
-    def circle_radius_m(self) -> float:
-        """Each controller circle's radius: `radius_m`, or where that is 0 the circle around one slice of the
-        box (length / circles x width). Derived, not stored, so `dataclasses.replace(ob, circles=3)` gets
-        the slices' radius."""
-        return self.radius_m or 0.5 * math.hypot(self.length_m / self.circles, self.width_m)
+    def slice_radius_m(self) -> float:
+        """The radius of the circle around one slice of the box (length / circles x width)."""
+        return 0.5 * math.hypot(self.length_m / self.circles, self.width_m)
 
-    def _circle_offsets(self, t_s: float) -> np.ndarray:
-        """(circles, 2) controller circle centres relative to the box centre at time t."""
+    @property
+    def circle_radius_m(self) -> float:
+        """Each controller circle's radius: `radius_m`, or where that is 0 `slice_radius_m`. Derived, not
+        stored, so `dataclasses.replace(ob, circles=3)` gets the slices' radius."""
+        return self.radius_m or self.slice_radius_m
+
+    def circle_rows(self, t_s: float) -> np.ndarray:
+        """(circles, 5) controller rows `(x, y, vx, vy, radius)` at time t: the box's length cut into equal
+        slices, one circle on each slice's centre, moving with the box plus its yaw rate x the offset (the
+        ends of a turning car move sideways)."""
         along = (np.arange(self.circles) + 0.5) / self.circles * self.length_m - 0.5 * self.length_m
         heading = self.heading(t_s)
-        return along[:, None] * np.array([math.cos(heading), math.sin(heading)])
+        offsets = along[:, None] * np.array([math.cos(heading), math.sin(heading)])
+        rows = np.empty((self.circles, 5))
+        rows[:, :2] = self.centre(t_s) + offsets
+        rows[:, 2:4] = self.velocity(t_s) + self.yaw_rate(t_s) * np.stack([-offsets[:, 1], offsets[:, 0]], 1)
+        rows[:, 4] = self.circle_radius_m
+        return rows
 
     def circle_centres(self, t_s: float) -> np.ndarray:
-        """(circles, 2) centres of the controller circles at time t: the box's length cut into equal
-        slices, one circle on each slice's centre."""
-        return self.centre(t_s) + self._circle_offsets(t_s)
+        """(circles, 2) centres of the controller circles at time t (`circle_rows`)."""
+        return self.circle_rows(t_s)[:, :2]
 
     def circle_velocities(self, t_s: float) -> np.ndarray:
-        """(circles, 2) velocities of the circle centres: the box's, plus its yaw rate x the offset (the
-        ends of a turning car move sideways)."""
-        offsets = self._circle_offsets(t_s)
-        return self.velocity(t_s) + self.yaw_rate(t_s) * np.stack([-offsets[:, 1], offsets[:, 0]], axis=1)
+        """(circles, 2) velocities of the circle centres at time t (`circle_rows`)."""
+        return self.circle_rows(t_s)[:, 2:4]
 
     def polygon(self, t_s: float) -> np.ndarray:
         """(4, 2) corners of the true shape at time t."""
@@ -249,8 +257,7 @@ class Perception:
                         self.seen_at_s.setdefault(other.name, t_s)
         for ob in here:
             if ob.name in self.seen_at_s:
-                rows += [[*c, *v, ob.circle_radius_m]
-                         for c, v in zip(ob.circle_centres(t_s), ob.circle_velocities(t_s), strict=True)]
+                rows += ob.circle_rows(t_s).tolist()
         return np.array(rows, dtype=float).reshape(-1, 5)
 
 
