@@ -82,8 +82,8 @@ def _folder_name(scenario: str) -> str:
 def _check_slots(scenario, controllers, mppi, nlp) -> None:
     """The controllers' path-segment slots hold the scenario's road (else every step would fail into the
     braking fallback), and their obstacle slots every circle of an obstacle cut into several (else the
-    slot ranking could keep two circles of one car and drop another road user); `mppi` / `nlp`: their
-    settings, or None for the defaults."""
+    slot ranking could keep two circles of one car and drop another road user); no obstacle slots at all
+    is a note, not an error (an ablation); `mppi` / `nlp`: their settings, or None for the defaults."""
     from mmppi.settings import ControllerSettings
 
     pieces = len(scenario.path.segments)
@@ -94,6 +94,11 @@ def _check_slots(scenario, controllers, mppi, nlp) -> None:
         for name, need, what in (("n_path_segments", pieces, "the road has {n} pieces"),
                                  ("n_obstacles", circles if cut else 0, "the obstacles have {n} circles")):
             slots = getattr(settings, name, getattr(ControllerSettings(), name))
+            if name == "n_obstacles" and slots == 0 and scenario.obstacles:
+                # A blind controller is a legitimate ablation, but never a silent one.
+                log.warning(f"note: {controller} has n_obstacles = 0: it sees none of {scenario.name}'s "
+                            f"{len(scenario.obstacles)} obstacles")
+                continue
             if need > slots:
                 how = f"--setting {name}={need}" + (f", or {name} = {need} in the [nlp] table of --settings "
                                                      "or --nlp-settings FILE" if controller == "nlp" else "")

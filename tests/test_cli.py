@@ -149,6 +149,25 @@ def test_an_obstacle_cut_into_circles_needs_a_slot_for_each():
     _check_slots(cut, ["mmppi"], MPPISettings(n_obstacles=3), None)
 
 
+def test_a_controller_without_obstacle_slots_is_noted_not_refused(caplog):
+    import dataclasses
+
+    from mmppi.settings import MPPISettings
+    from scenarios import catalog
+    from scenarios.cli import _check_slots
+    from scenarios.world import Obstacle
+
+    base = catalog.load("dlc-ttc2.0")
+    car = Obstacle("car", 60.0, 3.5, length_m=4.5, width_m=1.8, circles=3)
+    for scenario in (base, dataclasses.replace(base, obstacles=(car,))):
+        caplog.clear()
+        _check_slots(scenario, ["mppi"], MPPISettings(n_obstacles=0), None)
+        assert f"mppi has n_obstacles = 0: it sees none of {scenario.name}'s" in caplog.text
+    caplog.clear()
+    _check_slots(base, ["mppi"], None, None)
+    assert "n_obstacles" not in caplog.text
+
+
 def test_a_belief_only_friction_fault_goes_with_mu():
     from scenarios.cli import _faults
 
