@@ -7,6 +7,7 @@ import argparse
 import json
 import logging
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -858,6 +859,19 @@ def main(argv: list[str] | None = None) -> int:
         print("mmppi: error: -v and -q exclude each other", file=sys.stderr)
         return 2
     _setup_logging(args.verbose, args.quiet)
+    with warnings.catch_warnings():  # restores the caller's warning display on return
+        if not args.debug:
+            warnings.showwarning = _warning_as_line
+        return _run_command(args)
+
+
+def _warning_as_line(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """A Python warning (a scenario file's doubtful value, a fallback step) as one `warning:` line through
+    the logger, not Python's `file.py:NN: UserWarning:` text with a source line (--debug keeps that)."""
+    log.warning(f"warning: {message}")
+
+
+def _run_command(args: argparse.Namespace) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

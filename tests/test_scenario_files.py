@@ -189,6 +189,17 @@ def test_circles_too_small_to_cover_their_box_warn(tmp_path):
         catalog.load(str(write(tmp_path, d)))
 
 
+def test_the_cli_prints_a_file_warning_as_one_line(tmp_path, capsys):
+    from scenarios.cli import main
+
+    d = copy.deepcopy(BASE)
+    d["obstacles"][0].update(length_m=4.5, width_m=1.8, circles=3, radius_m=0.5)
+    assert main(["export", str(write(tmp_path, d)), str(tmp_path / "out.xml")]) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"^warning: .*obstacles\[0\] radius_m = 0.5 with circles = 3", err, re.M)
+    assert "UserWarning" not in err and "warnings.warn(" not in err
+
+
 def test_unchanged_copy_loads_like_the_file(tmp_path):
     """The test's TOML writer loses nothing the loader reads."""
     copied, original = catalog.load(str(write(tmp_path, copy.deepcopy(BASE)))), catalog.load(BASE_NAME)
