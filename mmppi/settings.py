@@ -94,6 +94,13 @@ class ControllerSettings:
             raise ValueError(f"{type(self).__name__} has no setting(s) {sorted(unknown)}")
         return dataclasses.replace(self, **changes)
 
+    def changed(self) -> dict[str, Any]:
+        """The fields whose values differ from the class's defaults, JSON-ready (tuples as lists): what a
+        run's summary records of the settings that ran."""
+        default = type(self)()
+        return {f.name: list(v) if isinstance(v, tuple) else v for f in fields(self)
+                if (v := getattr(self, f.name)) != getattr(default, f.name)}
+
     @classmethod
     def from_dict(cls: type[S], data: dict[str, Any], where: str = "", exclude: tuple[str, ...] = ()) -> S:
         """An instance from a mapping of field values (TOML lists become tuples); unknown keys are errors.

@@ -384,6 +384,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     if controller == "nlp":
         summary["nlp_solver"] = ctl.settings.solver
         summary["nlp_derivatives"] = ctl.settings.derivatives
+        # every field off its default, from --nlp-settings, [nlp] or a shared --setting alike
+        summary["nlp_settings"] = ctl.settings.changed()
     if task is not None:
         summary["task_overrides"] = task.as_summary()
     if checker is not None:

@@ -101,12 +101,14 @@ def test_cli_nlp_settings_file_and_solver(tmp_path, capsys):
     good.write_text("[nlp]\nsolver = \"ipopt\"\nrti_slack_weight = 1e3\n")
     out = tmp_path / "run"
     rc = main(["run", "dlc-low-mu", "--controller", "nlp", "--nlp-settings", str(good), "--nlp-solver",
-               "sqp-rti", "--out", str(out)])
+               "sqp-rti", "--setting", "tcpa_threshold_s=1.5", "--out", str(out)])
     assert rc == 0
     import json
 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["nlp_solver"] == "sqp-rti" and summary["nlp_derivatives"] == "generated"
+    # what ran off the defaults, from the file, --nlp-solver and a shared --setting alike
+    assert summary["nlp_settings"] == {"solver": "sqp-rti", "rti_slack_weight": 1e3, "tcpa_threshold_s": 1.5}
     bad = tmp_path / "bad.toml"
     bad.write_text('[nlp]\nmax_iter = 0\n')
     capsys.readouterr()  # the good run's progress (stderr) is not part of the error
