@@ -64,7 +64,7 @@ from mmppi.modes import (
 from mmppi.plan import ModeResult, ModeStats, Plan
 from mmppi.sampling import GaussianSampler, SobolSampler
 from mmppi.settings import MPPISettings
-from mmppi.task import ControllerTask, obstacle_rows
+from mmppi.task import ControllerTask, input_sequence, obstacle_rows, state_vector, warn_caller
 from mmppi.weights import TemperatureRule, overall_ess
 from mmppi.workspace import RolloutWorkspace, to_host
 from model.params import CostWeights, Limits, VehicleParams
@@ -163,7 +163,7 @@ class _SamplingController:
     def reset(self, u_init: np.ndarray | None = None) -> None:
         """Forget the previous solution (last plan zeros, or the given (T, nu) sequence) and any encounter."""
         T = self.settings.horizon
-        self.u_last = np.zeros((T, NU)) if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
+        self.u_last = np.zeros((T, NU)) if u_init is None else input_sequence(u_init, T)
         self._shift = True
         self.activation.reset()
         self._relief = True  # the mode rows hold mode_weights, as the workspace starts
@@ -197,7 +197,7 @@ class _SamplingController:
     def _fallback(self, x: np.ndarray, why: str, t0: float) -> Plan:
         """Maximum braking with the steering held, flagged; the next prior is that braking sequence."""
         u = self.task.braking_sequence(x, self.settings.horizon)
-        self.u_last = u
+        self.u_last = u.copy()  # the caller may edit the plan's arrays: never the next warm start
         T = self.settings.horizon
         empty = np.full((0, T + 1, NX), np.nan)
         return Plan(u_applied=u[0].copy(), u_plan=u, x_plan=np.full((T + 1, NX), np.nan), cost=float("nan"),
@@ -227,11 +227,9 @@ class _SamplingController:
         """
         t0 = time.perf_counter()
         self._shift = shift
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NX,):
-            raise ValueError(f"state must have shape ({NX},) = [X, Y, psi, vx, vy, r, theta, delta, ax], "
-                             f"got {x.shape}")
+        x = state_vector(x)
         obstacles = obstacle_rows(obstacles)
+        self.task.check_task(path, v_ref_mps)
         if not np.all(np.isfinite(x)):
             return self._fallback(x, "non-finite state", t0)
         try:
@@ -239,7 +237,7 @@ class _SamplingController:
         except Exception as err:  # noqa: BLE001 - the control loop must go on: flagged braking fallback
             why = f"{type(err).__name__}: {err}"
             if type(err).__name__ not in self._warned:
-                warnings.warn(f"{self.name} step failed, braking fallback: {why}", stacklevel=2)
+                warn_caller(f"{self.name} step failed, braking fallback: {why}")
                 self._warned.add(type(err).__name__)
             return self._fallback(x, why, t0)
 
@@ -248,16 +246,18 @@ class _SamplingController:
 
     def _finish(self, u_plan: np.ndarray, x_plan: np.ndarray, cost: float, modes: tuple[ModeResult, ...],
                 selected: str, rollouts: np.ndarray, rollout_modes: np.ndarray, timings: dict[str, float],
-                t0: float, encounter: Any = None, lam: float = float("nan"), ess: float = float("nan"),
-                guard: str = "", mode_relief: bool = False) -> Plan:
+                t0: float, encounter: Any = None, rows: np.ndarray | None = None, lam: float = float("nan"),
+                ess: float = float("nan"), guard: str = "", mode_relief: bool = False) -> Plan:
+        """The plan; `rows`: each held obstacle row's index in the caller's obstacles (the encounter's
+        index is into the held rows)."""
         rate = self.task.rate_limits
         u_plan = np.clip(u_plan, -rate, rate)  # host copy: no device sync
         reason = encounter.reason if encounter is not None and encounter.critical else ""
-        self.u_last = u_plan
+        self.u_last = u_plan.copy()  # the caller may edit the plan's arrays: never the next warm start
         timings["total"] = 1e3 * (time.perf_counter() - t0)
         return Plan(u_applied=u_plan[0].copy(), u_plan=u_plan, x_plan=x_plan, cost=cost, modes=modes,
                     selected=selected, rollouts=rollouts, rollout_modes=rollout_modes, timings_ms=timings,
-                    critical_obstacle=None if encounter is None else encounter.index,
+                    critical_obstacle=None if encounter is None else int(rows[encounter.index]),
                     tcpa_s=math.inf if encounter is None else encounter.tcpa_s,
                     modes_active_reason=reason,
                     temperature=lam, ess=ess, guard=guard, mode_relief=mode_relief)
@@ -276,7 +276,8 @@ class MPPI(_SamplingController):
 
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:
         s, timings = self.settings, {}
-        p, obs = self.task.params(x, obstacles, path, v_ref_mps)
+        obs, rows = self.task.select_obstacles(x, obstacles)
+        p = self.task.pack(obs, path, v_ref_mps)
         encounter = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
         if encounter is not None:  # its TCPA and obstacle are reported; it has no modes to activate
             encounter = dataclasses.replace(encounter, critical=False, reason="")
@@ -290,7 +291,7 @@ class MPPI(_SamplingController):
         mode = ModeResult("prior", True, counts[0], mean, traj, st.rho, 1.0, st.ess,
                           safety_cost=float(ev.safety[1]), nominal_cost=cost)
         return self._finish(mean, traj, cost, (mode,), "prior", ev.plot, ev.plot_blocks, timings, t0,
-                            encounter, ev.lam, st.ess)
+                            encounter, rows, ev.lam, st.ess)
 
 
 class MPPIZero(MPPI):
@@ -337,7 +338,8 @@ class MultiModalMPPI(_SamplingController):
 
     def _step(self, x, obstacles, path, v_ref_mps, t0) -> Plan:
         s, timings = self.settings, {}
-        p, obs = self.task.params(x, obstacles, path, v_ref_mps)
+        obs, rows = self.task.select_obstacles(x, obstacles)
+        p = self.task.pack(obs, path, v_ref_mps)
         encounter = self.activation.update(x, obs, self.vehicle, self.limits)
         means = self.mode_means(x, obs, encounter, path)
         relief = len(means) > 1 and self._set_mode_relief(x, obs, path)
@@ -383,7 +385,7 @@ class MultiModalMPPI(_SamplingController):
         ess = overall_ess(shares, [st.ess for st in ok]) if s.combination == "paper" else float("nan")
         selected = ok[int(np.argmax(shares))].name
         return self._finish(u_plan, x_plan, plan_cost, tuple(results), selected, plot, plot_modes, timings,
-                            t0, encounter, lam, ess, guard, mode_relief=relief)
+                            t0, encounter, rows, lam, ess, guard, mode_relief=relief)
 
     def _set_mode_relief(self, x: np.ndarray, obs: np.ndarray, path: ReferencePath | None) -> bool:
         """Score the extra modes with their cost variants (`mode_weights`) when their manoeuvres have a

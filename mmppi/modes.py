@@ -218,10 +218,17 @@ def keep_most_critical(x: np.ndarray, obstacles: np.ndarray, slots: int, veh: Ve
     """At most `slots` obstacle rows (the most critical, `most_critical`'s order; kept in their given
     order) and how many were dropped."""
     obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
+    kept = most_critical_rows(x, obs, slots, veh, lim)
+    return obs[kept], len(obs) - len(kept)
+
+
+def most_critical_rows(x: np.ndarray, obstacles: np.ndarray, slots: int, veh: VehicleParams | None = None,
+                       lim: Limits | None = None) -> np.ndarray:
+    """Indices (ascending) of the at most `slots` most critical rows of `obstacles` (n, 5)."""
+    obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
     if len(obs) <= slots:
-        return obs, 0
-    order = _critical_order(x, obs, veh or VehicleParams(), lim or Limits())
-    return obs[np.sort(order[:slots])], len(obs) - slots
+        return np.arange(len(obs))
+    return np.sort(_critical_order(x, obs, veh or VehicleParams(), lim or Limits())[:slots])
 
 
 def shifted(u_prev: np.ndarray) -> np.ndarray:

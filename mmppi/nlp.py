@@ -29,7 +29,7 @@ from mmppi.modes import most_critical, shifted
 from mmppi.nlp_problem import make_solver, transcribe
 from mmppi.plan import ModeResult, Plan
 from mmppi.settings import ControllerSettings
-from mmppi.task import ControllerTask, obstacle_rows
+from mmppi.task import ControllerTask, input_sequence, obstacle_rows, state_vector
 from model.params import CostWeights, Limits, VehicleParams
 from model.path import ReferencePath
 from model.vehicle import NU, NX
@@ -179,7 +179,7 @@ class NLPController:
     def reset(self, u_init: np.ndarray | None = None) -> None:
         """Forget the previous solution (none, or the given (T, nu) input sequence as the next guess)."""
         T = self.settings.horizon
-        self.u_last = None if u_init is None else np.array(u_init, dtype=float).reshape(T, NU)
+        self.u_last = None if u_init is None else input_sequence(u_init, T)
         self.x_last: np.ndarray | None = None
         self.lam_w: np.ndarray | None = None
         self.lam_g: np.ndarray | None = None
@@ -232,7 +232,7 @@ class NLPController:
               converged: bool = True) -> Plan:
         s = self.settings
         U = np.clip(U, self.u_lo, self.u_hi)
-        self.u_last, self.x_last = U, X
+        self.u_last, self.x_last = U.copy(), X.copy()  # the caller may edit the plan's arrays
         enc = most_critical(x, obs, self.vehicle, self.limits, s.tcpa_threshold_s, s.dcpa_gate)
         mode = ModeResult("nlp", True, 0, U, X, cost, 0.0 if fallback else 1.0, nominal_cost=cost)
         timings["total"] = 1e3 * (time.perf_counter() - t0)
@@ -240,7 +240,7 @@ class NLPController:
                     selected="fallback" if fallback else "nlp",
                     rollouts=np.zeros((0, s.horizon + 1, NX)), rollout_modes=np.zeros(0, int),
                     fallback=fallback, status=status, timings_ms=timings, converged=converged,
-                    critical_obstacle=None if enc is None else enc.index,
+                    critical_obstacle=None if enc is None else int(self._rows[enc.index]),
                     tcpa_s=math.inf if enc is None else enc.tcpa_s)
 
     def _fallback(self, x: np.ndarray, obs: np.ndarray, p: np.ndarray | None, status: str, shift: bool,
@@ -272,14 +272,14 @@ class NLPController:
         t0 = time.perf_counter()
         ns = self.settings
         timings: dict[str, float] = {}
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (NX,):
-            raise ValueError(f"state must have shape ({NX},) = [X, Y, psi, vx, vy, r, theta, delta, ax], "
-                             f"got {x.shape}")
+        x = state_vector(x)
         obstacles = obstacle_rows(obstacles)
+        self.task.check_task(path, v_ref_mps)
+        self._rows = np.zeros(0, int)  # this step's held obstacle rows' indices in `obstacles` (`_plan`)
         if not np.all(np.isfinite(x)):
             return self._fallback(x, np.zeros((0, 5)), None, "non-finite state", shift, timings, t0)
-        p, obs = self.task.params(x, obstacles, path, v_ref_mps)
+        obs, self._rows = self.task.select_obstacles(x, obstacles)
+        p = self.task.pack(obs, path, v_ref_mps)
         w0, duals = self._guess(x, p, shift)
         timings["setup"] = 1e3 * (time.perf_counter() - t0)
         t = time.perf_counter()

@@ -90,7 +90,8 @@ class Plan:
         converged: False when an NLP solve stopped at its iteration or time limit and its last iterate was
             applied (`mmppi.nlp`); True otherwise (the sampling controllers always).
         timings_ms: wall time of the parts of the step.
-        critical_obstacle, tcpa_s: the most critical perceived obstacle's row and TCPA.
+        critical_obstacle, tcpa_s: the most critical perceived obstacle's row (its index in the obstacles
+            passed to `step`) and TCPA.
         modes_active_reason: why the extra modes were active ("tcpa", "latched") or "" when they were not.
         temperature: lambda of this step's weights; ess: effective sample size over all samples.
         guard: "" when the combined plan was applied, else the mode whose mean replaced it (the guard).

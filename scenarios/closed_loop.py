@@ -80,15 +80,16 @@ class RunResult:
     events: dict[str, float] = field(default_factory=dict)
 
 
-def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int = 0, samples: int = 2600,
-                    settings: Any = None, task: Any = None) -> Any:
+def make_controller(name: str, scenario: Scenario, backend: str | None = None, seed: int | None = None,
+                    samples: int | None = None, settings: Any = None, task: Any = None) -> Any:
     """A controller for the scenario: prediction model from the plant vehicle (`prediction_params`), the
     scenario's friction known, reference speed = scenario speed.
 
     `name`: "mmppi", "mppi" (the paper's baseline), "mppi-zero" (the baseline plus a zero-noise sample),
     "mmppi-reroll" (MMPPI with the "nominal-reroll" combination) or "nlp". `settings`: `MPPISettings` for the
-    sampling controllers (default: backend, seed and samples as given), `NLPSettings` for "nlp". `task`: a
-    `scenarios.user_files.Task` (a vehicle file's prediction-model fields, limits and weights).
+    sampling controllers (backend, seed and samples as `run_settings` resolves them), `NLPSettings` for
+    "nlp". `task`: a `scenarios.user_files.Task` (a vehicle file's prediction-model fields, limits and
+    weights).
     """
     from mmppi.settings import MPPISettings
 
@@ -101,11 +102,33 @@ def make_controller(name: str, scenario: Scenario, backend: str = "c", seed: int
         return NLPController(settings if isinstance(settings, NLPSettings) else NLPSettings(), **kwargs)
     from mmppi.controller import MPPI, MPPIZero, MultiModalMPPI
 
+    backend, seed, samples = run_settings(settings, backend, seed, samples)
     s = settings if isinstance(settings, MPPISettings) else MPPISettings(backend=backend, seed=seed,
                                                                          samples=samples)
     if name == "mmppi-reroll":
         return MultiModalMPPI(s.replace(combination="nominal-reroll"), **kwargs)
     return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
+
+
+#: backend, seed and samples of a run without settings that say otherwise
+RUN_DEFAULTS = {"backend": "c", "seed": 0, "samples": 2600}
+
+
+def run_settings(settings: Any, backend: str | None, seed: int | None,
+                 samples: int | None) -> tuple[str, int, int]:
+    """(backend, seed, samples) of a run: those given, else the sampling controller's `settings`' (an
+    `MPPISettings`), else `RUN_DEFAULTS`; a value given that differs from the settings' is a ValueError."""
+    from mmppi.settings import MPPISettings
+
+    given = {"backend": backend, "seed": seed, "samples": samples}
+    out = {}
+    for key, value in given.items():
+        own = getattr(settings, key) if isinstance(settings, MPPISettings) else None
+        if value is not None and own is not None and value != own:
+            raise ValueError(f"{key}={value!r} and settings.{key} = {own!r} disagree: give one (leave "
+                             f"{key} out to use the settings', or settings.replace({key}=...))")
+        out[key] = value if value is not None else own if own is not None else RUN_DEFAULTS[key]
+    return out["backend"], out["seed"], out["samples"]
 
 
 def task_kwargs(scenario: Scenario, task: Any = None) -> dict[str, Any]:
@@ -164,8 +187,8 @@ class Controller(Protocol):
     def step(self, x: np.ndarray, obstacles: Any = ()) -> Any: ...
 
 
-def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", backend: str = "c",
-                    seed: int = 0, samples: int = 2600, plant: str | Plant = "double-track",
+def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", backend: str | None = None,
+                    seed: int | None = None, samples: int | None = None, plant: str | Plant = "double-track",
                     latency: bool = False,
                     progress: Any = None, settings: Any = None, faults: Faults | None = None,
                     actuation: str = DEFAULT_ACTUATION, optimality: bool = False,
@@ -181,7 +204,12 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     keeps its own prediction model (a friction fault's belief does not reach it), and a plant instance gets
     the scenario's road friction as its `mu`; the actuation's lead uses the plant's `params` if it has them
     (`scenarios.plant_params.PlantParams`), else the default plant's actuators.
+
+    `backend`, `seed`, `samples` (None: c, 0, 2600): with `settings` (`MPPISettings`) given, None takes the
+    settings' value and another value than theirs is a ValueError (a seed loop over one settings object
+    would otherwise run one seed many times); `seed` also seeds the perception noise.
     """
+    backend, seed, samples = run_settings(settings, backend, seed, samples)
     rng = np.random.default_rng(seed)
     faults = scenario.faults.merged(**(faults.changes if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
