@@ -114,6 +114,17 @@ def test_occlusion_and_geometry_helpers():
     assert len(per.perceive(2.0, np.array([0.0, 0.0]), 0.0, 10.0)) == 1  # latched
 
 
+def test_an_obstacle_inside_or_on_its_own_occluder_is_seen_and_still_hides_what_is_behind_it():
+    truck = np.array([[40.0, -1.25], [50.0, -1.25], [50.0, 1.25], [40.0, 1.25]])
+    eye = np.array([0.0, 0.0])
+    for occluder in (truck, truck + [[-0.2, -0.2], [0.2, -0.2], [0.2, 0.2], [-0.2, 0.2]]):  # same, larger
+        box = Obstacle("truck", 45.0, 0.0, length_m=10.0, width_m=2.5)
+        per = Perception([box], reveal="visible", occluders=[occluder])
+        assert len(per.perceive(0.0, eye, 0.0, 15.0)) == 1  # its corners lie on / in its own body
+        behind = Perception([Obstacle("walker", 60.0, 0.0)], reveal="visible", occluders=[occluder])
+        assert len(behind.perceive(0.0, eye, 0.0, 15.0)) == 0  # the truck hides what is behind it
+
+
 def test_a_long_box_is_perceived_as_circles_along_its_length():
     car = Obstacle("car", 10.0, 3.5, length_m=4.5, width_m=1.8, heading_rad=np.pi / 2, vx_mps=1.0, circles=3)
     rows = Perception([car], reveal="always").perceive(2.0, np.zeros(2), 0.0, 20.0)
