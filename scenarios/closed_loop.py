@@ -42,6 +42,7 @@ from scenarios.metrics import (
     comes_towards,
     corridor_obstacles,
     drives_away,
+    nearest_obstacle,
     path_blocked,
 )
 from scenarios.metrics import first_obstacle_s as first_obstacle_s_of
@@ -347,6 +348,8 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
                 min_clear = min(min_clear, gap)
                 if gap < 0 and not collision:
                     collision, events["collision_s"] = True, st.t_s
+                    events["collision_with"] = nearest_obstacle(st.x_m, st.y_m, st.psi_rad, st.t_s,
+                                                                world.obstacles, body)
                 if not off_road and is_off_road(st.x_m, st.y_m, st.psi_rad, path, theta, body):
                     off_road, events["off_road_s"] = True, st.t_s
         st = sim.state

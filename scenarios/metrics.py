@@ -57,6 +57,16 @@ def clearance_m(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obs
     return min(gaps, default=math.inf)
 
 
+def nearest_obstacle(x: float, y: float, psi: float, t_s: float,
+                     obstacles: tuple[Obstacle, ...] | list[Obstacle], veh: VehicleParams) -> str:
+    """The name of the present obstacle nearest the ego body at time t ("" without one): the one hit at
+    a collision."""
+    centres, _ = ego_circles(x, y, psi, veh)
+    gaps = {ob.name: float(point_polygon_distance(centres, ob.polygon(t_s)).min()) for ob in obstacles
+            if ob.present(t_s)}
+    return min(gaps, key=gaps.get, default="")
+
+
 def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: float,
              veh: VehicleParams | None = None) -> bool:
     """Whether a corner of the ego body is beyond a road edge (lateral offsets from the path)."""

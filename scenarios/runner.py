@@ -179,15 +179,16 @@ def compare(scenario_name: str, controllers: list[str], out_dir: Path, nlp_setti
 
 def ending(s: dict[str, Any]) -> str:
     """How a run ended, with what made a run that reached its end fail: "goal; off road at 3.2 s",
-    "timeout; stood still with the way clear at 5.5 s", "collision at 2.1 s"."""
+    "timeout; stood still with the way clear at 5.5 s", "collision with A at 2.1 s"."""
     ev = s.get("events", {})
 
     def at(key: str) -> str:
         return f" at {ev[key]:.1f} s" if isinstance(ev.get(key), int | float) else ""
 
-    parts = [s["end"] + (at("collision_s") if s["end"] == "collision" else "")]
+    hit = f"collision with {ev['collision_with']}" if ev.get("collision_with") else "collision"
+    parts = [hit + at("collision_s") if s["end"] == "collision" else s["end"]]
     if s.get("collision") and s["end"] != "collision":
-        parts.append("collision" + at("collision_s"))
+        parts.append(hit + at("collision_s"))
     if s.get("off_road"):
         parts.append("off road" + at("off_road_s"))
     if s.get("stopped_clear_s") is not None and s["end"] != "stopped":

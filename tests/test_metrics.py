@@ -16,6 +16,7 @@ from scenarios.metrics import (
     StopDetector,
     clearance_m,
     first_obstacle_s,
+    nearest_obstacle,
     off_road,
     path_blocked,
 )
@@ -36,6 +37,18 @@ def test_clearance_and_collision_on_crafted_poses():
     assert clearance_m(0.0, 0.0, 0.0, 0.5, [moving], VEH) > 7  # not yet moving
     assert clearance_m(0.0, 0.0, 0.0, 3.0, [moving], VEH) < 0  # arrived
     assert clearance_m(0.0, 0.0, 0.0, 0.0, [], VEH) == math.inf
+
+
+def test_a_collision_names_the_obstacle_hit():
+    from scenarios.runner import ending
+
+    box, far = Obstacle("box", 20.0, 0.0, length_m=2.0, width_m=2.0), Obstacle("far", 60.0, 0.0)
+    assert nearest_obstacle(19.0, 0.0, 0.0, 0.0, [far, box], VEH) == "box"
+    assert nearest_obstacle(19.0, 0.0, 0.0, 0.0, [], VEH) == ""
+    s = {"end": "collision", "collision": True, "events": {"collision_s": 2.07, "collision_with": "box"}}
+    assert ending(s) == "collision with box at 2.1 s"
+    s = {"end": "goal", "collision": True, "events": {"collision_s": 2.07, "collision_with": "box"}}
+    assert ending(s) == "goal; collision with box at 2.1 s"
 
 
 def test_off_road_uses_the_body_corners():
