@@ -62,10 +62,17 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
     return write_text_atomic(path, json.dumps(safe, indent=2, allow_nan=False) + "\n")
 
 
+_UMASK = os.umask(0o022)  # read once, at import (os.umask only reads by setting): restored at once
+os.umask(_UMASK)
+
+
 def write_text_atomic(path: Path, text: str) -> Path:
-    """Write `text` via a temporary file in the same directory and an atomic rename."""
+    """Write `text` via a temporary file in the same directory and an atomic rename, with the mode a plain
+    `open` would give (mkstemp's 0600 made summary.json unreadable to the others sharing a results
+    folder)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
         os.replace(tmp, path)
