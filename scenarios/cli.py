@@ -861,14 +861,23 @@ def main(argv: list[str] | None = None) -> int:
     _setup_logging(args.verbose, args.quiet)
     with warnings.catch_warnings():  # restores the caller's warning display on return
         if not args.debug:
-            warnings.showwarning = _warning_as_line
+            warnings.showwarning = _WarningLines()
         return _run_command(args)
 
 
-def _warning_as_line(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
-    """A Python warning (a scenario file's doubtful value, a fallback step) as one `warning:` line through
-    the logger, not Python's `file.py:NN: UserWarning:` text with a source line (--debug keeps that)."""
-    log.warning(f"warning: {message}")
+class _WarningLines:
+    """Shows a Python warning (a scenario file's doubtful value, a fallback step) as one `warning:` line
+    through the logger, not Python's `file.py:NN: UserWarning:` text with a source line (--debug keeps
+    that), and each text once per command (a file checked before the run and loaded by it warned twice)."""
+
+    def __init__(self) -> None:
+        self.shown: set[str] = set()
+
+    def __call__(self, message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+        text = str(message)
+        if text not in self.shown:
+            self.shown.add(text)
+            log.warning(f"warning: {text}")
 
 
 def _run_command(args: argparse.Namespace) -> int:

@@ -198,6 +198,12 @@ def test_the_cli_prints_a_file_warning_as_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert re.search(r"^warning: .*obstacles\[0\] radius_m = 0.5 with circles = 3", err, re.M)
     assert "UserWarning" not in err and "warnings.warn(" not in err
+    from scenarios.cli import _WarningLines
+
+    show = _WarningLines()  # one command's display: a file loaded twice (checked, then run) warns once
+    for line in (1, 2):
+        show(UserWarning("same text"), UserWarning, "catalog.py", line)
+    assert capsys.readouterr().err.count("warning: same text") == 1
 
 
 def test_unchanged_copy_loads_like_the_file(tmp_path):
