@@ -107,6 +107,15 @@ def _check_slots(scenario, controllers, mppi, nlp) -> None:
                                  f"{name} = {slots} slots ({how})")
 
 
+def _check_belief(scenario, faults, user) -> None:
+    """A vehicle file's mu and a friction-estimate fault do not both set the controller's friction, checked
+    before the output folder (`scenarios.closed_loop.check_friction_belief`)."""
+    from scenarios.closed_loop import check_friction_belief
+
+    merged = scenario.faults.merged(**(faults.changes if faults else {}))
+    check_friction_belief(merged, user.task if user.vehicle_path else None)
+
+
 def _check_seed(args: argparse.Namespace) -> None:
     if args.seed < 0:
         raise ValueError(f"--seed {args.seed}: must be an integer >= 0")
@@ -124,6 +133,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     mppi, nlp, overrides = _settings_for(args, user, sampling=args.controller != "nlp")  # before the output
     faults = _faults(args.fault, args.mu)
     _check_slots(scenario, [args.controller], mppi, nlp)
+    _check_belief(scenario, faults, user)
     for note in unread_settings(args.controller, overrides, _command_line_settings(args)):
         log.warning(f"note: {note}")
     out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}/{args.controller}")
@@ -417,6 +427,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     mppi, nlp, overrides = _settings_for(args, user, sampling=any(c != "nlp" for c in controllers))
     faults = _faults(args.fault, args.mu)
     _check_slots(scenario, controllers, mppi, nlp)
+    _check_belief(scenario, faults, user)
     out = _output_dir(args.out or f"results/{_folder_name(args.scenario)}")
     compare(args.scenario, controllers, out, backend=args.backend, seed=args.seed,
             samples=args.samples, mu=args.mu, ttc_s=args.ttc, speed_mps=args.speed, plant=args.plant,

@@ -111,6 +111,16 @@ def make_controller(name: str, scenario: Scenario, backend: str | None = None, s
     return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
 
 
+def check_friction_belief(faults: Faults, task: Any = None) -> None:
+    """ValueError when a vehicle file's `mu` (`task`) and a fault's `mu_estimate` (`faults`: the scenario's
+    merged with the command's) both set the controller's belief about the friction: the file's would
+    silently win. Checked by the commands before they write anything, and by every run."""
+    file_vehicle = dict(getattr(task, "vehicle", ()) or ())
+    if faults.mu_estimate is not None and "mu" in file_vehicle:
+        raise ValueError(f"the vehicle file sets mu = {file_vehicle['mu']!r} and a fault sets the "
+                         f"controller's friction estimate mu_estimate = {faults.mu_estimate!r}: use one")
+
+
 #: backend, seed and samples of a run without settings that say otherwise
 RUN_DEFAULTS = {"backend": "c", "seed": 0, "samples": 2600}
 
@@ -215,11 +225,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     faults = scenario.faults.merged(**(faults.changes if faults else {}))
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
-    file_vehicle = dict(getattr(task, "vehicle", ()) or ())
-    if faults.mu_estimate is not None and "mu" in file_vehicle:
-        # both set the controller's belief about the friction: the file's mu would silently win
-        raise ValueError(f"the vehicle file sets mu = {file_vehicle['mu']!r} and a fault sets the "
-                         f"controller's friction estimate mu_estimate = {faults.mu_estimate!r}: use one")
+    check_friction_belief(faults, task)
     own_controller = not isinstance(controller, str)
     ctl = controller if own_controller else make_controller(controller, believed, backend, seed, samples,
                                                              settings, task)

@@ -102,7 +102,7 @@ class SweepSpec:
     def check(self) -> None:
         """Every name and value, before anything runs (ValueError naming the bad one)."""
         from mmppi.settings import BACKENDS
-        from scenarios.closed_loop import CONTROLLERS
+        from scenarios.closed_loop import CONTROLLERS, check_friction_belief
 
         if not self.scenarios:
             raise ValueError("a sweep needs at least one --scenario")
@@ -147,6 +147,8 @@ class SweepSpec:
         names: dict[str, str] = {}
         for name in self.scenarios:
             base = catalog.load(name)  # an unknown name or a bad file fails here
+            check_friction_belief(base.faults.merged(**(self.faults.changes if self.faults else {})),
+                                  self.task)
             if base.name in names and names[base.name] != name:
                 # tables and run folders key on the scenario's name: two files of one name would merge
                 raise ValueError(f"scenarios {names[base.name]!r} and {name!r} are both named {base.name!r}; "

@@ -167,6 +167,18 @@ def test_a_vehicle_files_mu_and_a_friction_estimate_fault_conflict(tmp_path):
                         faults=Faults(mu_estimate=0.5))
 
 
+@pytest.mark.parametrize("command", [["run", "dlc-low-mu"], ["compare", "dlc-low-mu"],
+                                     ["campaign", "--scenarios", "dlc-low-mu", "--seeds", "1"]])
+def test_the_commands_refuse_that_conflict_before_writing_anything(tmp_path, capsys, command):
+    from scenarios.cli import main
+
+    vehicle = tmp_path / "car.toml"
+    vehicle.write_text("[vehicle]\nmu = 0.9\n")
+    out = tmp_path / "out"
+    assert main([*command, "--vehicle", str(vehicle), "--fault", "mu_estimate=0.5", "--out", str(out)]) == 2
+    assert "use one" in capsys.readouterr().err and not out.exists()
+
+
 def test_a_vehicle_file_that_sets_mu_says_so(tmp_path, caplog):
     # a vehicle file with mu = 1.0 (model.save_toml wrote it once): on a 0.7 road the controller then
     # silently believed 1.0
