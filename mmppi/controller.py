@@ -172,20 +172,26 @@ class _SamplingController:
                 self.ws.set_mode_weights(m, self.mode_weights[m].values())
 
     def prior(self, x: np.ndarray | None = None, obstacles: np.ndarray | None = None,
-              path: ReferencePath | None = None) -> np.ndarray:
+              path: ReferencePath | None = None, v_ref_mps: float | None = None) -> np.ndarray:
         """Mean of the prior mode: the last plan shifted one step (or as it is for a repeated iteration).
 
         Drive-off: with the state x given, at standstill (speed below `STOP_SPEED_MPS`) with a braking
-        demand (a_x < 0) and no obstacle on the path ahead (`blocks_path`), its jerk releases the brake to
-        a_x = 0 at the jerk limit. At rest the brakes fade out of the prediction, so every sample around a
-        held braking demand predicts the same standstill: the cost is flat in the jerk and the car never
-        drove off again after a stop with the way clear (a_x rose from -8.4 to -5.9 m/s^2 in 3 s).
+        demand (a_x < 0) and no obstacle on the path within the horizon's reach (`blocks_path` up to the
+        distance the horizon covers at the reference speed, plus a body length), its jerk releases the
+        brake to a_x = 0 at the jerk limit. At rest the brakes fade out of the prediction, so every sample
+        around a held braking demand predicts the same standstill: the cost is flat in the jerk and the car
+        never drove off again after a stop with the way clear (a_x rose from -8.4 to -5.9 m/s^2 in 3 s).
+        Without the reach, a parked car 400 m down the road held a car stopped for a crossing pedestrian
+        for good (a review found it).
         """
         u = shifted(self.u_last) if self._shift else self.u_last.copy()
         if x is not None and self._standstill_with_brake(x):
             obs = np.zeros((0, 5)) if obstacles is None else obstacles
             horizon_s = self.settings.horizon * self.settings.dt_s
-            if not blocks_path(x, obs, path or self.path, self.vehicle, horizon_s=horizon_s).any():
+            v_ref = self.task.v_ref_mps if v_ref_mps is None else float(v_ref_mps)
+            reach_m = v_ref * horizon_s + self.vehicle.body_length_m
+            if not blocks_path(x, obs, path or self.path, self.vehicle, horizon_s=horizon_s,
+                               ahead_m=reach_m).any():
                 u[:, Input.JERK] = jerk_to(x[State.AX], 0.0, len(u), self.settings.dt_s,
                                            self.limits.max_jerk_mps3)
         return u
@@ -282,7 +288,7 @@ class MPPI(_SamplingController):
         if encounter is not None:  # its TCPA and obstacle are reported; it has no modes to activate
             encounter = dataclasses.replace(encounter, critical=False, reason="")
         counts = [s.samples]
-        self.ws.load(x, p, {"prior": self.prior(x, obs, path)})
+        self.ws.load(x, p, {"prior": self.prior(x, obs, path, v_ref_mps)})
         ev = self.ws.evaluate(["prior"], counts, self.zero_noise, self.temperature_rule, timings)
         if not ev.ok:
             return self._fallback(x, "every rollout cost is non-finite", t0)
@@ -319,10 +325,10 @@ class MultiModalMPPI(_SamplingController):
             self._alloc(GaussianSampler(s.horizon, self.sigma, backend, s.dtype, s.seed))
 
     def mode_means(self, x: np.ndarray, obstacles: np.ndarray, encounter: Any,
-                   path: ReferencePath | None = None) -> dict[str, np.ndarray]:
+                   path: ReferencePath | None = None, v_ref_mps: float | None = None) -> dict[str, np.ndarray]:
         """Mean sequence (T, nu) of every active mode (a mode with sample share 0 is never active)."""
         s, veh, lim = self.settings, self.vehicle, self.limits
-        means = {"prior": self.prior(x, obstacles, path)}
+        means = {"prior": self.prior(x, obstacles, path, v_ref_mps)}
         if encounter is not None and encounter.critical:
             share = dict(zip(MODES, s.mode_split, strict=True))
             if share["brake"] > 0:
@@ -341,7 +347,7 @@ class MultiModalMPPI(_SamplingController):
         obs, rows = self.task.select_obstacles(x, obstacles)
         p = self.task.pack(obs, path, v_ref_mps)
         encounter = self.activation.update(x, obs, self.vehicle, self.limits)
-        means = self.mode_means(x, obs, encounter, path)
+        means = self.mode_means(x, obs, encounter, path, v_ref_mps)
         relief = len(means) > 1 and self._set_mode_relief(x, obs, path)
         names = [m for m in MODES if m in means]
         counts_all = s.mode_counts(tuple(m in means for m in MODES))

@@ -315,12 +315,14 @@ BLOCK_MARGIN_M = 0.5
 
 
 def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehicleParams,
-                margin_m: float = BLOCK_MARGIN_M, horizon_s: float = 2.5) -> np.ndarray:
-    """(n,) bool: the obstacle lies on the reference path ahead of the ego's rear, now or at some time of
-    the horizon (constant velocity): its centre within half the body width + its radius + `margin_m` of the
-    path's centre line at one of 6 times 0, horizon / 5, ..., horizon, or on the other side of the centre
-    line than at the time before (it crossed it in between). The ego's path position is searched within
-    theta +- 30 m (theta is the path position in the closed loop).
+                margin_m: float = BLOCK_MARGIN_M, horizon_s: float = 2.5,
+                ahead_m: float = math.inf) -> np.ndarray:
+    """(n,) bool: the obstacle lies on the reference path ahead of the ego's rear (and at most `ahead_m`
+    beyond the ego's path position), now or at some time of the horizon (constant velocity): its centre
+    within half the body width + its radius + `margin_m` of the path's centre line at one of 6 times 0,
+    horizon / 5, ..., horizon, or on the other side of the centre line than at the time before (it crossed
+    it in between). The ego's path position is searched within theta +- 30 m (theta is the path position
+    in the closed loop).
 
     This decides whether the extra modes' manoeuvres have a *purpose* (`mode_relief`): the path is where
     the nominal cost steers the car, so an obstacle beside it (the other lane of a double lane change) needs
@@ -342,7 +344,7 @@ def blocks_path(x: np.ndarray, obstacles: np.ndarray, path: Any, veh: VehiclePar
             px, py = ox + ovx * t, oy + ovy * t
             reach_m = math.hypot(px - ex, py - ey) + 10.0  # on a path that does not fold back
             s = path.nearest_s(px, py, s_ego - reach_m, s_ego + reach_m)
-            if s < rear_s:
+            if s < rear_s or s > s_ego + ahead_m:
                 side = 0.0
                 continue
             d = path.lateral_offset(px, py, s)

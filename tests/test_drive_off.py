@@ -32,6 +32,17 @@ def test_a_stopped_car_with_the_way_clear_releases_the_brake_and_plans_to_drive_
 
 
 @pytest.mark.parametrize("cls", [MPPI, MultiModalMPPI])
+def test_an_obstacle_on_the_path_beyond_the_horizons_reach_does_not_hold_the_brake(cls):
+    ctl = cls(SETTINGS, v_ref_mps=20.0)  # the horizon covers 2.5 s x 20 m/s = 50 m (+ a body length)
+    far = np.array([[400.0, 0.0, 0.0, 0.0, 0.99]])  # a parked car far down the road
+    assert ctl.prior(stopped(), far)[0, Input.JERK] == pytest.approx(ctl.limits.max_jerk_mps3)
+    within = np.array([[45.0, 0.0, 0.0, 0.0, 0.99]])
+    np.testing.assert_array_equal(ctl.prior(stopped(), within), np.zeros((50, 2)))
+    # the step's reference-speed override sets the reach: at 10 m/s, 45 m is out of it
+    assert ctl.prior(stopped(), within, v_ref_mps=10.0)[0, Input.JERK] > 0
+
+
+@pytest.mark.parametrize("cls", [MPPI, MultiModalMPPI])
 def test_before_an_obstacle_on_the_path_the_brake_is_held(cls):
     ctl = cls(SETTINGS, v_ref_mps=20.0)
     np.testing.assert_array_equal(ctl.prior(stopped(), IN_LANE_AHEAD), np.zeros((50, 2)))
