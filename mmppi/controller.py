@@ -114,6 +114,10 @@ def safety_weights(nominal: CostWeights) -> CostWeights:
     return nominal.replace(**{name: 0.0 for name in nominal.field_names() if name not in SAFETY_TERMS})
 
 
+#: [m] |X| or |Y| beyond which a float32 controller warns (once) that its kernels lose accuracy
+FLOAT32_FAR_M = 10_000.0
+
+
 class _SamplingController:
     """Shared machinery: task, evaluator, buffers, sampling, rollouts, weighting, re-rolls, fallback."""
 
@@ -236,6 +240,13 @@ class _SamplingController:
         x = state_vector(x)
         obstacles = obstacle_rows(obstacles)
         self.task.check_task(path, v_ref_mps)
+        if (self.settings.dtype == "float32" and "far" not in self._warned
+                and max(abs(x[State.X]), abs(x[State.Y])) > FLOAT32_FAR_M):
+            warn_caller(f"{self.name}: the state lies at ({x[State.X]:.0f}, {x[State.Y]:.0f}) m; float32 "
+                        f"kernels lose accuracy beyond {FLOAT32_FAR_M / 1e3:g} km of the origin (5 cm at "
+                        "100 km, more in the plans): re-centre your frame near the car (as the CommonRoad "
+                        "import does) or use dtype float64")
+            self._warned.add("far")
         if not np.all(np.isfinite(x)):
             return self._fallback(x, "non-finite state", t0)
         try:

@@ -81,3 +81,16 @@ def test_a_run_refuses_a_seed_that_its_settings_contradict():
             run_closed_loop(scenario, "mppi", settings=settings, **{key: value})
     s = run_closed_loop(scenario, "mppi", seed=3, settings=settings.replace(seed=3)).summary
     assert (s["seed"], s["samples"]) == (3, 64)
+
+
+def test_a_float32_controller_warns_once_far_from_the_origin():
+    ctl = MPPI(MPPISettings(samples=64), v_ref_mps=20.0)
+    far = ego()
+    far[State.X], far[State.Y] = 6e5, 6e5  # UTM-like coordinates
+    with pytest.warns(UserWarning, match=r"\(600000, 600000\) m; float32 .*re-centre"):
+        ctl.step(far)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ctl.step(far)  # once
+        MPPI(MPPISettings(samples=64, dtype="float64"), v_ref_mps=20.0).step(far)
+        MPPI(MPPISettings(samples=64), v_ref_mps=20.0).step(ego())
