@@ -118,6 +118,9 @@ def check_rollout_args(
     p = real_array(xp, "p", p, (m, n_p), dtype, "(M, np) = (groups, parameters)")
     u_lo = real_array(xp, "u_lo", u_lo, (nu,), dtype, "(nu,) lower input bounds")
     u_hi = real_array(xp, "u_hi", u_hi, (nu,), dtype, "(nu,) upper input bounds")
+    if xp is np and bool((u_lo > u_hi).any()):  # on a device the check would cost a sync: host only
+        raise ValueError(f"u_lo > u_hi: the lower input bounds {u_lo.tolist()} exceed the upper ones "
+                         f"{u_hi.tolist()} (swapped?)")
     return RolloutArgs(x0, u_mean, eps, group, p, u_lo, u_hi)
 
 

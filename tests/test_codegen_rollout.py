@@ -157,6 +157,7 @@ def test_bad_shapes_and_dtypes(evaluators, rng, key):
         ((x0, u_mean, eps, group, p, lo[:1], hi), r"u_lo: expected shape \(2,\)"),
         ((x0.astype(int), u_mean, eps, group, p, lo, hi), "x0: expected a floating-point array"),
         ((x0, u_mean, eps, group + 3, p, lo, hi), r"group: every entry must be in \[0, M\)"),
+        ((x0, u_mean, eps, group, p, hi, lo), r"u_lo > u_hi: .*\(swapped\?\)"),
     ]
     for args, msg in cases:
         with pytest.raises(ValueError, match=msg):
