@@ -223,6 +223,17 @@ class SobolSampler(_Sampler):
             out.reshape(self.dim, K)[:, col0:col0 + n] = z
 
 
+def _hash32(x: Any) -> Any:
+    """The kernels' "lowbias32" integer hash (mmppi/kernels/sampling.c), elementwise on uint32 arrays."""
+    x = np.asarray(x, dtype=np.uint32)
+    with np.errstate(over="ignore"):  # uint32 products wrap modulo 2^32, as in C
+        x = x ^ (x >> np.uint32(16))
+        x = x * np.uint32(0x7FEB352D)
+        x = x ^ (x >> np.uint32(15))
+        x = x * np.uint32(0x846CA68B)
+        return x ^ (x >> np.uint32(16))
+
+
 class GaussianSampler(_Sampler):
     """Pseudo-random i.i.d. Gaussian perturbations (the baseline MPPI's distribution)."""
 
@@ -256,7 +267,12 @@ class GaussianSampler(_Sampler):
             _c_library(self.dtype).hash_normal(int(key), self.dim, self.nu, n,
                                                _ptr(self.sigma, _CTYPE[self.dtype]),
                                                _ptr(out, _CTYPE[self.dtype]), K, col0)
-        else:
-            scale = np.tile(self.sigma.astype(float), self.horizon)[:, None]
-            z = self.rng.standard_normal((self.dim, n)) * scale
+        else:  # numpy reference (the casadi backend): the C kernel's hash and mapping, exact inverse CDF
+            from scipy.special import ndtri
+
+            key = _hash32(np.uint32(self._key()) ^ np.uint32(0x9E3779B9))
+            off = (np.arange(self.dim, dtype=np.uint32)[:, None] * np.uint32(K) + np.uint32(col0)
+                   + np.arange(n, dtype=np.uint32)[None, :])
+            u = (_hash32(key ^ _hash32(off)) >> 9).astype(float) * 2.0**-23 + 2.0**-24
+            z = ndtri(u) * np.tile(self.sigma.astype(float), self.horizon)[:, None]
             out.reshape(self.dim, K)[:, col0:col0 + n] = z

@@ -21,6 +21,16 @@ def test_sobol_c_kernel_matches_scipy_reference(rng):
     assert err.max() < 2e-5, f"worst |z - ndtri| {err.max():.2e}"
 
 
+def test_gaussian_c_kernel_matches_the_numpy_reference(rng):
+    seed = int(rng.integers(1 << 30))
+    fast = GaussianSampler(50, SIGMA, "c", "float32", seed=seed)
+    ref = GaussianSampler(50, SIGMA, "numpy", "float64", seed=seed)  # the casadi backend's sampler
+    for counts in ([1024, 0, 300, 77], [5]):  # two calls: the same key sequence
+        a, b = fast.sample(counts), ref.sample(counts)
+        err = np.abs(a - b) / SIGMA[None, :, None]
+        assert err.max() < 2e-5, f"worst |z - ndtri| {err.max():.2e}"
+
+
 def test_sobol_is_freshly_randomised_each_call():
     s = SobolSampler(50, SIGMA, 512, "c", seed=1)
     a, b = s.sample([512]).copy(), s.sample([512])
