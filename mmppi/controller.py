@@ -42,7 +42,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import warnings
 from typing import Any
 
 import numpy as np
@@ -336,7 +335,8 @@ class MultiModalMPPI(_SamplingController):
             self._alloc(GaussianSampler(s.horizon, self.sigma, backend, s.dtype, s.seed))
 
     def mode_means(self, x: np.ndarray, obstacles: np.ndarray, encounter: Any,
-                   path: ReferencePath | None = None, v_ref_mps: float | None = None) -> dict[str, np.ndarray]:
+                   path: ReferencePath | None = None,
+                   v_ref_mps: float | None = None) -> dict[str, np.ndarray]:
         """Mean sequence (T, nu) of every active mode (a mode with sample share 0 is never active)."""
         s, veh, lim = self.settings, self.vehicle, self.limits
         means = {"prior": self.prior(x, obstacles, path, v_ref_mps)}

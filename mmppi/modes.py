@@ -213,15 +213,6 @@ class ModeActivation:
         return Encounter(enc.index, enc.tcpa_s, enc.dcpa_m, False)
 
 
-def keep_most_critical(x: np.ndarray, obstacles: np.ndarray, slots: int, veh: VehicleParams | None = None,
-                       lim: Limits | None = None) -> tuple[np.ndarray, int]:
-    """At most `slots` obstacle rows (the most critical, `most_critical`'s order; kept in their given
-    order) and how many were dropped."""
-    obs = np.asarray(obstacles, dtype=float).reshape(-1, 5)
-    kept = most_critical_rows(x, obs, slots, veh, lim)
-    return obs[kept], len(obs) - len(kept)
-
-
 def most_critical_rows(x: np.ndarray, obstacles: np.ndarray, slots: int, veh: VehicleParams | None = None,
                        lim: Limits | None = None) -> np.ndarray:
     """Indices (ascending) of the at most `slots` most critical rows of `obstacles` (n, 5)."""

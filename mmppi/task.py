@@ -33,6 +33,7 @@ def obstacle_rows(obstacles: Any) -> np.ndarray:
         raise ValueError(f"obstacles must be rows (n, 5) of (x, y, vx, vy, radius), got shape {obs.shape}")
     return obs
 
+
 def state_vector(x: Any) -> np.ndarray:
     """The state as float (nx,) `[X, Y, psi, vx, vy, r, theta, delta, ax]`; a (1, nx) or (nx, 1) array is
     accepted, any other shape is a ValueError (a (3, 3) array is not a state)."""

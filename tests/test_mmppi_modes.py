@@ -9,9 +9,9 @@ from mmppi.modes import (
     acceleration_limit_mps2,
     braking_limit_mps2,
     jerk_to,
-    keep_most_critical,
     longitudinal_mode,
     most_critical,
+    most_critical_rows,
     tcpa_dcpa,
 )
 from model import Limits, ReferencePath, VehicleParams, build_step
@@ -57,11 +57,11 @@ def test_modes_activate_on_tcpa_alone_and_optionally_on_dcpa():
     assert both.index == 1 and both.critical
 
 
-def test_keep_most_critical():
+def test_most_critical_rows():
     x = ego(20.0)
     obs = np.array([[200.0, 0, 0, 0, 1], [30.0, 0, 0, 0, 1], [30.0, 10, 0, 0, 1], [50.0, 0, 0, 0, 1]])
-    kept, dropped = keep_most_critical(x, obs, 2)
-    assert dropped == 2 and sorted(kept[:, 0].tolist()) == [30.0, 50.0] and kept[:, 1].tolist() == [0, 0]
+    assert most_critical_rows(x, obs, 2).tolist() == [1, 3]  # the two ahead on course, in given order
+    assert most_critical_rows(x, obs, 9).tolist() == [0, 1, 2, 3]
 
 
 def _terms_along(u, x0, mu=1.0, steps=50):
