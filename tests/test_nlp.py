@@ -238,3 +238,18 @@ def test_result_line_says_which_controller_and_why_a_run_that_ended_failed():
     assert "FAIL (timeout; stood still with the way clear at 5.5 s)" in _one_line(late)
     hit = {**s, "end": "collision", "off_road": False, "collision": True, "events": {"collision_s": 2.1}}
     assert "FAIL (collision at 2.1 s)" in _one_line(hit)
+
+
+def test_the_plans_arrays_are_the_callers_and_critical_obstacle_indexes_their_rows():
+    ctl = NLPController(NLPSettings(max_wall_time_s=math.inf), v_ref_mps=20.0)
+    x = np.zeros(NX)
+    x[State.VX] = 20.0
+    obstacles = [[np.nan, 0.0, 0.0, 0.0, 1.0], [40.0, -0.2, 0.0, 0.0, 0.7]]  # row 0 is dropped
+    with pytest.warns(UserWarning, match="dropping 1 perceived obstacle"):
+        plan = ctl.step(x, obstacles)
+    assert plan.critical_obstacle == 1
+    kept = ctl.u_last.copy()
+    plan.u_plan[:] = 0.0  # the caller edits its plan: not the next warm start
+    np.testing.assert_array_equal(ctl.u_last, kept)
+    with pytest.raises(ValueError, match="v_ref_mps .* finite speed >= 0"):
+        ctl.step(x, obstacles, v_ref_mps=-1.0)
