@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import sys
 import warnings
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -54,14 +53,11 @@ def input_sequence(u: Any, horizon: int) -> np.ndarray:
     return arr.copy()
 
 
-_PACKAGE_DIR = str(Path(__file__).resolve().parent)
-
-
 def warn_caller(message: str) -> None:
     """A UserWarning attributed to the first caller outside this package (the line of the user's loop
-    that called `step`, not a line of ours, however deep the call)."""
+    that called `step`, not a line of ours, however deep the call); by module name, not file path."""
     level, frame = 1, sys._getframe(0)
-    while frame is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(_PACKAGE_DIR):
+    while frame is not None and frame.f_globals.get("__name__", "").partition(".")[0] == "mmppi":
         frame, level = frame.f_back, level + 1
     warnings.warn(message, stacklevel=level)
 
@@ -125,7 +121,10 @@ class ControllerTask:
         rows = np.asarray(obstacles, dtype=float).reshape(-1, 5)
         usable = np.flatnonzero(self.usable(rows))
         kept = usable[most_critical_rows(x, rows[usable], self.layout.n_obstacles, self.vehicle, self.limits)]
-        if len(kept) < len(usable):
+        if len(kept) < len(usable) and self.layout.n_obstacles == 0:
+            self._warn_once("no_slots", f"{len(usable)} obstacle rows perceived but the model has no "
+                                        "obstacle slots (n_obstacles = 0): the controller is blind to them")
+        elif len(kept) < len(usable):
             n = len(usable)
             self._warn_once("slots", f"{n} obstacle rows (circles) perceived but the model has {len(kept)} "
                                      "slots; keeping the most critical by TCPA (raise it: the settings' "

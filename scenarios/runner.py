@@ -14,7 +14,7 @@ import json
 import logging
 import math
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from scenarios import catalog
 from scenarios.actuation import DEFAULT_ACTUATION
-from scenarios.closed_loop import RunResult, run_closed_loop
+from scenarios.closed_loop import RunResult, run_closed_loop, run_settings
 from scenarios.figures import plot_compare, plot_optimality, plot_snapshots, plot_timeseries
 from scenarios.user_files import UserFiles
 
@@ -62,17 +62,13 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> Path:
     return write_text_atomic(path, json.dumps(safe, indent=2, allow_nan=False) + "\n")
 
 
-_UMASK = os.umask(0o022)  # read once, at import (os.umask only reads by setting): restored at once
-os.umask(_UMASK)
-
-
 def write_text_atomic(path: Path, text: str) -> Path:
     """Write `text` via a temporary file in the same directory and an atomic rename, with the mode a plain
-    `open` would give (mkstemp's 0600 made summary.json unreadable to the others sharing a results
-    folder)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    `open` would give (the process's umask applied by the kernel; mkstemp's 0600 made summary.json
+    unreadable to the others sharing a results folder)."""
+    tmp = str(path.parent / f"{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
     try:
-        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
         os.replace(tmp, path)
@@ -110,16 +106,19 @@ def write_run(result: RunResult, scenario: catalog.Scenario, out_dir: Path, figu
     return out_dir
 
 
-def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", seed: int = 0,
-            samples: int = 2600, mu: float | None = None, ttc_s: float | None = None,
-            speed_mps: float | None = None, plant: str = "double-track", latency: bool = False,
+def run_one(scenario_name: str, controller: str = "mmppi", backend: str | None = None,
+            seed: int | None = None, samples: int | None = None, mu: float | None = None,
+            ttc_s: float | None = None, speed_mps: float | None = None, plant: str = "double-track",
+            latency: bool = False,
             out_dir: Path | None = None, verbose: bool = True, settings: Any = None,
             faults: Any = None, actuation: str = DEFAULT_ACTUATION, optimality: bool = False,
             user: Any = None, overrides: dict[str, Any] | None = None) -> RunResult:
     """One closed loop (`run_closed_loop`) with a progress line per simulated second; `user`: the
     `scenarios.user_files.UserFiles` of --vehicle / --settings (their task is used, the files are copied
     into `out_dir` and recorded in the summary); `overrides`: the MPPISettings fields that `settings` got
-    from --settings / --setting, recorded as the summary's `settings_overrides` (sampling controllers)."""
+    from --settings / --setting, recorded as the summary's `settings_overrides` (sampling controllers).
+    `backend`, `seed`, `samples`: as `scenarios.closed_loop.run_settings` resolves them with `settings`."""
+    backend, seed, samples = run_settings(settings, backend, seed, samples)  # a contradiction: before output
     if out_dir is not None:
         # a run that fails below (or is interrupted) must not leave the folder's previous summary behind
         (out_dir / "summary.json").unlink(missing_ok=True)
@@ -131,8 +130,8 @@ def run_one(scenario_name: str, controller: str = "mmppi", backend: str = "c", s
     if verbose:
         if controller == "nlp":  # a CasADi NLP: no backend, no samples
             what = f"{getattr(settings, 'solver', 'ipopt')}, T = {getattr(settings, 'horizon', 50)}"
-        else:  # a --settings file or --setting may set the backend and K
-            what = f"{getattr(settings, 'backend', backend)}, K = {getattr(settings, 'samples', samples)}"
+        else:  # resolved above with the settings (a --settings file or --setting may set them)
+            what = f"{backend}, K = {samples}"
         log.info(f"{scenario.name}: {controller} ({what}, seed {seed}, plant {plant})")
     task = user.task if user is not None and user.vehicle_path else None
     result = run_closed_loop(scenario, controller, backend, seed, samples, plant, latency, progress=say,

@@ -132,6 +132,11 @@ class SweepSpec:
         if "seed" in dict(self.overrides):
             raise ValueError("--setting seed=...: the seed is the sweep's axis (--seeds, --first-seed)")
         MPPISettings.from_dict(dict(self.overrides), where="--setting", exclude=("seed",))
+        for key in ("backend", "samples"):  # the runs would refuse the contradiction, one cell at a time
+            given = dict(self.overrides).get(key, getattr(self, key))
+            if given != getattr(self, key):
+                raise ValueError(f"--setting {key}={given!r} and the sweep's {key} = {getattr(self, key)!r} "
+                                 f"disagree: give one (set the spec's {key})")
         if any(c != "nlp" for c in self.controllers):  # --samples as the sampling controllers will check it
             try:
                 MPPISettings.from_dict({**dict(self.overrides), "samples": self.samples})

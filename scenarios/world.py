@@ -205,28 +205,22 @@ def segments_intersect(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarra
     return (d1 * d2 <= 0) and (d3 * d4 <= 0)
 
 
-def contains(poly: np.ndarray, point: np.ndarray, tol_m: float = 1e-9) -> bool:
-    """Whether `point` lies inside the polygon (n, 2) or on its boundary (within `tol_m`)."""
-    inside = False
-    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-        ab, ap = b - a, point - a
-        t = min(max(float(ap @ ab) / max(float(ab @ ab), 1e-300), 0.0), 1.0)
-        if float(np.hypot(*(ap - t * ab))) <= tol_m:
-            return True
-        if (a[1] > point[1]) != (b[1] > point[1]):  # ray to +x crosses this edge
-            if point[0] < a[0] + (point[1] - a[1]) * ab[0] / ab[1]:
-                inside = not inside
-    return inside
+#: [m] an occluder all of whose corners lie within this distance of an obstacle's box is that obstacle's
+#: own body (`own_body`)
+OWN_BODY_MARGIN_M = 0.5
+
+
+def own_body(occluder: np.ndarray, body: np.ndarray, margin_m: float = OWN_BODY_MARGIN_M) -> bool:
+    """Whether the occluder polygon is the body of the obstacle whose (convex) box is `body`: every corner
+    of it within `margin_m` of the box. Such an occluder does not hide that obstacle (a parked truck given
+    as an occluder and as an [[obstacles]] box of the same shape, as docs/closed_loop.md advises, was never
+    seen: its corners lie on its own occluder's edges); it hides everything else."""
+    return bool(np.all(point_polygon_distance(np.asarray(occluder, float), body) <= margin_m))
 
 
 def line_of_sight(eye: np.ndarray, target: np.ndarray, occluders: list[np.ndarray]) -> bool:
-    """True when no occluder polygon edge crosses the segment eye-target. An occluder that contains the
-    target (inside or on its boundary) does not hide it: it is the body of the obstacle the target is a
-    corner of (a parked truck given as an occluder and as an [[obstacles]] box of the same shape, as
-    docs/closed_loop.md advises, was never seen: its corners lie on its own occluder's edges)."""
+    """True when no occluder polygon edge crosses the segment eye-target."""
     for poly in occluders:
-        if contains(poly, target):
-            continue
         for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
             if segments_intersect(eye, target, a, b):
                 return False
@@ -259,7 +253,9 @@ class Perception:
         heading = np.array([math.cos(psi), math.sin(psi)])
         front = front_bumper(float(ego_xy[0]), float(ego_xy[1]), psi, self.body)
         if self.reveal == "visible":
-            return any(line_of_sight(front, c, self.occluders) for c in ob.polygon(t_s))
+            body = ob.polygon(t_s)
+            others = [o for o in self.occluders if not own_body(o, body)]
+            return any(line_of_sight(front, c, others) for c in body)
         ttc = time_to_collision(front, heading, speed, ob, t_s, 0.5 * self.body.body_width_m)
         return ttc <= self.reveal_ttc_s
 

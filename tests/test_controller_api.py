@@ -81,6 +81,14 @@ def test_a_run_refuses_a_seed_that_its_settings_contradict():
             run_closed_loop(scenario, "mppi", settings=settings, **{key: value})
     s = run_closed_loop(scenario, "mppi", seed=3, settings=settings.replace(seed=3)).summary
     assert (s["seed"], s["samples"]) == (3, 64)
+    from scenarios.runner import run_one
+    from scenarios.sweep import SweepSpec
+
+    # the layers above take the settings' values when none are given (their defaults were c, 0, 2600)
+    one = run_one("dlc-ttc2.0", "mppi", settings=settings, verbose=False, speed_mps=10.0)
+    assert one.summary["samples"] == 64
+    with pytest.raises(ValueError, match="--setting samples=64 and the sweep's samples = 2600 disagree"):
+        SweepSpec(("dlc-ttc2.0",), controllers=("mppi",), overrides=(("samples", 64),)).check()
 
 
 def test_a_float32_controller_warns_once_far_from_the_origin():
@@ -94,3 +102,10 @@ def test_a_float32_controller_warns_once_far_from_the_origin():
         ctl.step(far)  # once
         MPPI(MPPISettings(samples=64, dtype="float64"), v_ref_mps=20.0).step(far)
         MPPI(MPPISettings(samples=64), v_ref_mps=20.0).step(ego())
+
+
+def test_a_controller_without_obstacle_slots_says_it_is_blind():
+    ctl = MPPI(MPPISettings(samples=64, n_obstacles=0), v_ref_mps=20.0)
+    with pytest.warns(UserWarning, match=r"no obstacle slots \(n_obstacles = 0\): the controller is blind"):
+        plan = ctl.step(ego(), [[40.0, 0.0, 0.0, 0.0, 1.0]])
+    assert plan.critical_obstacle is None

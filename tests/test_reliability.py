@@ -5,6 +5,7 @@ answers with one line and an exit code."""
 import json
 import logging
 import math
+import os
 import warnings
 
 import numpy as np
@@ -70,9 +71,14 @@ def test_summary_is_strict_json_with_non_finite_values_as_null(tmp_path):
     assert data["a"] is None and data["b"] == {"c": None, "d": 1.0} and data["e"] == [2.0, None]
     assert sorted(data["non_finite"]) == ["a", "b.c", "e[1]"]
     assert json_safe({"x": 1}) == {"x": 1}
-    plain = tmp_path / "plain.txt"
-    plain.write_text("x")
-    assert path.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777  # as open() makes it, not 0600
+    old = os.umask(0o002)  # a shared group folder's umask: the file must follow it, not mkstemp's 0600
+    try:
+        path = write_json_atomic(tmp_path / "t.json", {"a": 1})
+        plain = tmp_path / "plain.txt"
+        plain.write_text("x")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777 == 0o664
 
 
 def test_an_interrupted_campaign_leaves_no_stale_table(tmp_path, monkeypatch):

@@ -123,6 +123,11 @@ def test_an_obstacle_inside_or_on_its_own_occluder_is_seen_and_still_hides_what_
         assert len(per.perceive(0.0, eye, 0.0, 15.0)) == 1  # its corners lie on / in its own body
         behind = Perception([Obstacle("walker", 60.0, 0.0)], reveal="visible", occluders=[occluder])
         assert len(behind.perceive(0.0, eye, 0.0, 15.0)) == 0  # the truck hides what is behind it
+    building = np.array([[32.0, -6.99], [72.0, -6.99], [72.0, -40.0], [32.0, -40.0]])
+    for walker in (Obstacle("inside", 50.0, -20.0, radius_m=0.3),
+                   Obstacle("flush", 72.3, -20.0, radius_m=0.3)):
+        per = Perception([walker], reveal="visible", occluders=[building])
+        assert len(per.perceive(0.0, eye, 0.0, 15.0)) == 0  # a building is no walker's body
 
 
 def test_a_long_box_is_perceived_as_circles_along_its_length():
