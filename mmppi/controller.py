@@ -122,6 +122,8 @@ class _SamplingController:
 
     name = "base"
     zero_noise = False  # the first sample of every mode block is the block's unperturbed mean
+    #: True: an error inside a step raises (developing an override) instead of the braking fallback
+    raise_errors = False
 
     def __init__(self, settings: MPPISettings | None = None, vehicle: VehicleParams | None = None,
                  limits: Limits | None = None, weights: CostWeights | None = None,
@@ -251,6 +253,8 @@ class _SamplingController:
         try:
             return self._step(x, obstacles, path, v_ref_mps, t0)
         except Exception as err:  # noqa: BLE001 - the control loop must go on: flagged braking fallback
+            if self.raise_errors:
+                raise
             why = f"{type(err).__name__}: {err}"
             if type(err).__name__ not in self._warned:
                 warn_caller(f"{self.name} step failed, braking fallback: {why}")

@@ -109,3 +109,13 @@ def test_a_controller_without_obstacle_slots_says_it_is_blind():
     with pytest.warns(UserWarning, match=r"no obstacle slots \(n_obstacles = 0\): the controller is blind"):
         plan = ctl.step(ego(), [[40.0, 0.0, 0.0, 0.0, 1.0]])
     assert plan.critical_obstacle is None
+
+
+def test_raise_errors_lets_an_error_inside_a_step_through(monkeypatch):
+    ctl = MPPI(MPPISettings(samples=64), v_ref_mps=20.0)
+    monkeypatch.setattr(ctl, "_step", lambda *a: 1 / 0)
+    with pytest.warns(UserWarning, match="braking fallback: ZeroDivisionError"):
+        assert ctl.step(ego()).fallback  # the default: the loop goes on, braking
+    ctl.raise_errors = True
+    with pytest.raises(ZeroDivisionError):
+        ctl.step(ego())

@@ -67,3 +67,26 @@ def test_a_stop_with_the_way_clear_is_no_success():
     s = run_closed_loop(scenario, BrakeWhenSeen(always=True)).summary
     assert s["end"] == "timeout" and not s["success"] and not s["collision"], s
     assert s["stopped_clear_s"] is not None and s["stopped_clear_s"] < s["sim_time_s"] - 1.0
+
+
+def _docs_block(title_line: str) -> str:
+    """The first ```python block after `title_line` in docs/extending.md, as printed there."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "extending.md").read_text()
+    after = text[text.index(title_line):]
+    start = after.index("```python\n") + len("```python\n")
+    return after[start:after.index("```", start)]
+
+
+def test_the_extending_guides_mode_mean_override_runs_as_printed():
+    from mmppi.settings import MPPISettings
+    from scenarios.closed_loop import task_kwargs
+
+    namespace: dict = {}
+    exec(_docs_block("## 3. Modes: changing a mean, adding a mode"), namespace)  # noqa: S102 - our own docs
+    scenario = catalog.load("dlc-ttc2.0").with_overrides(speed_mps=20.0)
+    ctl = namespace["SwerveAtSpeed"](MPPISettings(samples=256), **task_kwargs(scenario))
+    ctl.raise_errors = True  # a broken override raises here instead of braking every step
+    s = run_closed_loop(scenario, ctl).summary
+    assert s["fallback_steps"] == 0 and s["modes_active_steps"] > 0, s
