@@ -27,7 +27,14 @@ import numpy as np
 
 from mmppi.modes import MODES
 from scenarios import catalog
-from scenarios.figures import CONTROLLER_COLOURS, MODE_COLOURS, draw_road, pyplot, save_figure
+from scenarios.figures import (
+    CONTROLLER_COLOURS,
+    MODE_COLOURS,
+    draw_obstacle_motion,
+    draw_road,
+    pyplot,
+    save_figure,
+)
 
 log = logging.getLogger("mmppi")
 
@@ -202,26 +209,6 @@ def failure_point(run: dict[str, Any]) -> tuple[float, float]:
         return tr["x_m"][-1], tr["y_m"][-1]
     t = min(times)
     return float(np.interp(t, tr["t_s"], tr["x_m"])), float(np.interp(t, tr["t_s"], tr["y_m"]))
-
-
-def draw_obstacle_motion(ax: Any, scenario: Any, t_end_s: float) -> None:
-    """Each obstacle where it starts; one that moves also once a second until `t_end_s`, fading in, with
-    its centre's track dotted (the runs pass it at different times, so no single instant fits them all);
-    a recorded road user only while it is in the scene."""
-    for ob in scenario.obstacles:
-        times = [t for t in np.linspace(0.0, t_end_s, 200) if ob.present(float(t))]
-        if not times:
-            continue
-        centres = np.array([ob.centre(float(t)) for t in times])
-        moves = float(np.ptp(centres, axis=0).max()) > 0.1
-        shown = ([t for t in np.arange(0.0, t_end_s + 1e-9, 1.0) if ob.present(float(t))] or [times[0]]) \
-            if moves else [times[0]]
-        for k, t in enumerate(shown):
-            poly = ob.polygon(float(t))
-            alpha = 0.9 if not moves else 0.15 + 0.6 * k / max(1, len(shown) - 1)
-            ax.fill(poly[:, 0], poly[:, 1], color="tab:gray", alpha=alpha, zorder=3, lw=0)
-        if moves:
-            ax.plot(centres[:, 0], centres[:, 1], ":", color="0.3", lw=1.0, zorder=3)
 
 
 def _plot_mode_shares(ax: Any, runs: list[dict[str, Any]], controller: str) -> None:

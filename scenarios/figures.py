@@ -72,6 +72,27 @@ def draw_obstacles(ax, scenario: Scenario, t_s: float, seen: bool = True) -> Non
             ax.add_patch(mp.Circle(c, ob.circle_radius_m, fill=False, ls=":", color="k", lw=0.8, zorder=3))
 
 
+def draw_obstacle_motion(ax, scenario: Scenario, t_end_s: float) -> None:
+    """Each obstacle where it starts; one that moves also once a second until `t_end_s`, fading in, with
+    its centre's track dotted (runs pass it at different times, so no single instant fits them all: a
+    comparison's figure drew a crossing car only where it was at the end, off the picture);
+    a recorded road user only while it is in the scene."""
+    for ob in scenario.obstacles:
+        times = [t for t in np.linspace(0.0, t_end_s, 200) if ob.present(float(t))]
+        if not times:
+            continue
+        centres = np.array([ob.centre(float(t)) for t in times])
+        moves = float(np.ptp(centres, axis=0).max()) > 0.1
+        shown = ([t for t in np.arange(0.0, t_end_s + 1e-9, 1.0) if ob.present(float(t))] or [times[0]]) \
+            if moves else [times[0]]
+        for k, t in enumerate(shown):
+            poly = ob.polygon(float(t))
+            alpha = 0.9 if not moves else 0.15 + 0.6 * k / max(1, len(shown) - 1)
+            ax.fill(poly[:, 0], poly[:, 1], color="tab:gray", alpha=alpha, zorder=3, lw=0)
+        if moves:
+            ax.plot(centres[:, 0], centres[:, 1], ":", color="0.3", lw=1.0, zorder=3)
+
+
 def snapshot_steps(result: RunResult, scenario: Scenario | None = None) -> list[int]:
     """Just after the reveal (the modes have seen the obstacles), the closest approach to an obstacle after
     it (centre to centre; half-way to the end without obstacles or `scenario`), the end."""
@@ -191,8 +212,7 @@ def plot_compare(results: list[RunResult], scenario: Scenario, path: Path) -> Pa
     fig = plt.figure(figsize=(12, 6.5))
     ax = fig.add_subplot(2, 1, 1)
     draw_road(ax, scenario, s_max=max(drawn_road_m(r.trace) for r in results))
-    t_end = max(float(r.trace["t_s"][-1]) for r in results)
-    draw_obstacles(ax, scenario, t_end)
+    draw_obstacle_motion(ax, scenario, max(float(r.trace["t_s"][-1]) for r in results))
     for res in results:
         s = res.summary
         label = (f"{s['controller']}: {'success' if s['success'] else 'FAIL'} ({s['end']}), clearance "

@@ -94,3 +94,27 @@ def test_plot_campaign_draws_the_campaign_of_its_table_only(campaign, tmp_path, 
         path.write_text(json.dumps(row))
     with pytest.raises(ValueError, match="no figure written"):
         plot_campaign_dir(folder)
+
+
+def test_a_moving_obstacle_is_drawn_along_its_track_in_a_comparison(tmp_path):
+    """compare.png drew a crossing car only where it was at the run's end (off the picture)."""
+    import dataclasses
+
+    from scenarios import catalog
+    from scenarios.closed_loop import run_closed_loop
+    from scenarios.figures import plot_compare, pyplot
+    from scenarios.world import Obstacle
+
+    base = catalog.load("dlc-ttc2.0").with_overrides(speed_mps=10.0)
+    car = Obstacle("crossing", 60.0, 10.0, vy_mps=-5.0, length_m=4.5, width_m=1.8, heading_rad=-1.5708)
+    scenario = dataclasses.replace(base, obstacles=(car,), duration_s=3.0)
+    res = run_closed_loop(scenario, "mppi", samples=64)
+    plt = pyplot()
+    plot_compare([res], scenario, tmp_path / "compare.png")
+    fig = plt.figure()
+    ax = fig.add_subplot()
+    from scenarios.figures import draw_obstacle_motion
+
+    draw_obstacle_motion(ax, scenario, 3.0)
+    assert len(ax.patches) >= 4 and len(ax.lines) == 1  # once a second from t = 0, and its dotted track
+    plt.close(fig)
