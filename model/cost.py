@@ -161,6 +161,10 @@ def stage_terms(x_next: SX, u: SX, k: SX, ctx: CostContext, smooth: bool = False
         obstacle=obstacle,
         road_edge=edge,
     )
+    missing = [name for name in TERMS if name not in terms]
+    if missing:  # a CostWeights field added without its value (docs/extending.md, recipe 1, step 3)
+        raise KeyError(f"CostWeights field(s) {missing} have no value in stage_terms (model/cost.py): add "
+                       "each to terms.update(...) there, or to the indicator dict `ind`")
     return {name: terms[name] for name in TERMS}
 
 

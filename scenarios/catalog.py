@@ -366,6 +366,10 @@ OCCLUDER = {
     "polygon": Key(array_of(row(number(), number(), rule="[x_m, y_m], finite numbers"), min_len=3,
                             rule="an array of >= 3 [x_m, y_m] points")),
 }
+#: the `[facts]` keys that tests/test_scenarios.py checks with open-loop plant probes (docs/extending.md)
+KNOWN_FACTS = ("stop_before_first", "safe_stop_before_first", "no_stop_before_first", "brake_collides",
+               "hold_collides", "accel_passes", "swerve_passes", "escapes_collide")
+
 SCENARIO = {
     "name": Key(text, ""),  # empty: the file's stem
     "description": Key(text, ""),
@@ -418,6 +422,10 @@ def _from_dict(d: dict, path: Path) -> Scenario:
             warnings.warn(f"{path}: obstacles[{i}] radius_m = {ob.radius_m:g} with circles = {ob.circles}: "
                           f"the circles do not cover the box (each slice needs {cover:.2f} m; leave radius_m "
                           "out for that)", stacklevel=3)
+    for key in t["facts"]:
+        if key not in KNOWN_FACTS:  # a misspelled premise would otherwise go unchecked without a word
+            warnings.warn(f"{path}: facts.{key}: no check knows this fact (known: {', '.join(KNOWN_FACTS)}); "
+                          "it is kept as text only", stacklevel=3)
     for i in _occluders_on_road(ref, occluders, length_m):
         warnings.warn(f"{path}: occluders[{i}] lies on the road. An occluder only blocks sight: the car "
                       "can drive through it. Give a solid object (a parked truck, say) an [[obstacles]] "

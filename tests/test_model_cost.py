@@ -154,3 +154,11 @@ def test_smooth_road_edge_term_follows_the_exact_one():
         assert soft == pytest.approx(exact, rel=0.1)
     far = terms(state(y=limit + 0.5), path=path, model=smooth)["road_edge"]
     assert 0.0 <= far < 1e-3  # outside the band it fades to (almost) nothing
+
+
+def test_a_weight_without_a_value_names_the_fix(monkeypatch):
+    import model.cost as cost
+
+    monkeypatch.setattr(cost, "TERMS", (*cost.TERMS, "foo"))
+    with pytest.raises(KeyError, match=r"CostWeights field\(s\) \['foo'\] have no value in stage_terms"):
+        build_step(n_obstacles=1)

@@ -206,6 +206,13 @@ def test_the_cli_prints_a_file_warning_as_one_line(tmp_path, capsys):
     assert capsys.readouterr().err.count("warning: same text") == 1
 
 
+def test_an_unknown_fact_warns(tmp_path):
+    d = copy.deepcopy(BASE)
+    d["facts"] = {"hold_collide": "holding the course collides"}  # misspelled: hold_collides
+    with pytest.warns(UserWarning, match=r"facts.hold_collide: no check knows this fact .*hold_collides"):
+        catalog.load(str(write(tmp_path, d)))
+
+
 def test_unchanged_copy_loads_like_the_file(tmp_path):
     """The test's TOML writer loses nothing the loader reads."""
     copied, original = catalog.load(str(write(tmp_path, copy.deepcopy(BASE)))), catalog.load(BASE_NAME)

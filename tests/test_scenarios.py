@@ -30,6 +30,7 @@ def test_reference_scenarios_exist_and_every_fact_is_checked():
     curve = catalog.load("curve")
     assert np.any(curve.path.segments[:, 4] != 0)  # something is not a straight road
     checked = set(FACTS) | {"escapes_collide"}
+    assert checked == set(catalog.KNOWN_FACTS)  # the loader warns about any other key
     for name in names:
         assert set(catalog.load(name).facts) <= checked, f"{name} states a fact no test checks"
 
