@@ -110,10 +110,9 @@ def _check_slots(scenario, controllers, mppi, nlp) -> None:
 def _check_belief(scenario, faults, user) -> None:
     """A vehicle file's mu and a friction-estimate fault do not both set the controller's friction, checked
     before the output folder (`scenarios.closed_loop.check_friction_belief`)."""
-    from scenarios.closed_loop import check_friction_belief
+    from scenarios.closed_loop import check_friction_belief, run_faults
 
-    merged = scenario.faults.merged(**(faults.changes if faults else {}))
-    check_friction_belief(merged, user.task if user.vehicle_path else None)
+    check_friction_belief(run_faults(scenario, faults), user.task if user.vehicle_path else None)
 
 
 def _check_seed(args: argparse.Namespace) -> None:

@@ -111,10 +111,15 @@ def make_controller(name: str, scenario: Scenario, backend: str | None = None, s
     return {"mmppi": MultiModalMPPI, "mppi": MPPI, "mppi-zero": MPPIZero}[name](s, **kwargs)
 
 
+def run_faults(scenario: Scenario, faults: Faults | None = None) -> Faults:
+    """The faults a run injects: the scenario's own `[faults]` with `faults` (the command's) over them."""
+    return scenario.faults.merged(**(faults.changes if faults else {}))
+
+
 def check_friction_belief(faults: Faults, task: Any = None) -> None:
-    """ValueError when a vehicle file's `mu` (`task`) and a fault's `mu_estimate` (`faults`: the scenario's
-    merged with the command's) both set the controller's belief about the friction: the file's would
-    silently win. Checked by the commands before they write anything, and by every run."""
+    """ValueError when a vehicle file's `mu` (`task`) and a fault's `mu_estimate` (`faults`, `run_faults`)
+    both set the controller's belief about the friction: the file's would silently win. Checked by the
+    commands before they write anything, and by every run."""
     file_vehicle = dict(getattr(task, "vehicle", ()) or ())
     if faults.mu_estimate is not None and "mu" in file_vehicle:
         raise ValueError(f"the vehicle file sets mu = {file_vehicle['mu']!r} and a fault sets the "
@@ -222,7 +227,7 @@ def run_closed_loop(scenario: Scenario, controller: str | Controller = "mmppi", 
     """
     backend, seed, samples = run_settings(settings, backend, seed, samples)
     rng = np.random.default_rng(seed)
-    faults = scenario.faults.merged(**(faults.changes if faults else {}))
+    faults = run_faults(scenario, faults)
     world = dataclasses.replace(scenario, mu=faults.road_mu or scenario.mu)
     believed = dataclasses.replace(world, mu=faults.mu_estimate or world.mu)
     check_friction_belief(faults, task)

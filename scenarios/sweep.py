@@ -102,7 +102,7 @@ class SweepSpec:
     def check(self) -> None:
         """Every name and value, before anything runs (ValueError naming the bad one)."""
         from mmppi.settings import BACKENDS
-        from scenarios.closed_loop import CONTROLLERS, check_friction_belief
+        from scenarios.closed_loop import CONTROLLERS, check_friction_belief, run_faults
 
         if not self.scenarios:
             raise ValueError("a sweep needs at least one --scenario")
@@ -152,8 +152,7 @@ class SweepSpec:
         names: dict[str, str] = {}
         for name in self.scenarios:
             base = catalog.load(name)  # an unknown name or a bad file fails here
-            check_friction_belief(base.faults.merged(**(self.faults.changes if self.faults else {})),
-                                  self.task)
+            check_friction_belief(run_faults(base, self.faults), self.task)
             if base.name in names and names[base.name] != name:
                 # tables and run folders key on the scenario's name: two files of one name would merge
                 raise ValueError(f"scenarios {names[base.name]!r} and {name!r} are both named {base.name!r}; "
@@ -175,8 +174,10 @@ class SweepSpec:
         independent runs in the tables (it runs the first seed only)."""
         if controller != "nlp":
             return True
-        faults = catalog.load(scenario).faults  # the file's, with --fault over them (state_noise=false too)
-        return faults.merged(**(self.faults.changes if self.faults is not None else {})).state_noise
+        from scenarios.closed_loop import run_faults
+
+        # the file's, with --fault over them (state_noise=false too)
+        return run_faults(catalog.load(scenario), self.faults).state_noise
 
     def cells(self) -> list[dict[str, Any]]:
         """Every cell: the axis values (None: the scenario's own) and a stable id."""
