@@ -48,23 +48,28 @@ def ego_circles(x: float, y: float, psi: float, veh: VehicleParams) -> tuple[np.
     return np.stack([x + offs * c, y + offs * s], axis=1), veh.ego_radius_m
 
 
+def obstacle_gaps_m(x: float, y: float, psi: float, t_s: float,
+                    obstacles: tuple[Obstacle, ...] | list[Obstacle],
+                    veh: VehicleParams) -> list[tuple[str, float]]:
+    """(name, ego-circle to true-shape gap [m]) of each present obstacle at time t; < 0: collision (a list,
+    not a mapping: obstacles built in code may share a name, and none may drop out of the clearance)."""
+    centres, radius = ego_circles(x, y, psi, veh)
+    return [(ob.name, float(point_polygon_distance(centres, ob.polygon(t_s)).min()) - radius)
+            for ob in obstacles if ob.present(t_s)]
+
+
 def clearance_m(x: float, y: float, psi: float, t_s: float, obstacles: tuple[Obstacle, ...] | list[Obstacle],
                 veh: VehicleParams) -> float:
     """Smallest ego-circle to true-shape gap [m] at time t (inf without obstacles); < 0: collision."""
-    centres, radius = ego_circles(x, y, psi, veh)
-    gaps = [float(point_polygon_distance(centres, ob.polygon(t_s)).min()) - radius for ob in obstacles
-            if ob.present(t_s)]
-    return min(gaps, default=math.inf)
+    return min((gap for _, gap in obstacle_gaps_m(x, y, psi, t_s, obstacles, veh)), default=math.inf)
 
 
 def nearest_obstacle(x: float, y: float, psi: float, t_s: float,
                      obstacles: tuple[Obstacle, ...] | list[Obstacle], veh: VehicleParams) -> str:
     """The name of the present obstacle nearest the ego body at time t ("" without one): the one hit at
     a collision."""
-    centres, _ = ego_circles(x, y, psi, veh)
-    gaps = {ob.name: float(point_polygon_distance(centres, ob.polygon(t_s)).min()) for ob in obstacles
-            if ob.present(t_s)}
-    return min(gaps, key=gaps.get, default="")
+    gaps = obstacle_gaps_m(x, y, psi, t_s, obstacles, veh)
+    return min(gaps, key=lambda pair: pair[1], default=("", 0.0))[0]
 
 
 def off_road(x: float, y: float, psi: float, path: ReferencePath, s_guess_m: float,
